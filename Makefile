@@ -1,0 +1,33 @@
+# Two entry points on a fresh clone: `make demo` and `make test`. Both set up .venv themselves.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench robust figures clean venv
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+demo: $(STAMP)
+	$(BIN)/python -m mavlink_tools.demo
+
+bench: $(STAMP)
+	$(BIN)/python -m bench
+
+robust: $(STAMP)
+	$(BIN)/python -m bench.robust
+
+figures: $(STAMP)
+	$(BIN)/python -m bench.figures
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

@@ -1,0 +1,143 @@
+"""Parameter registry: one definition per parameter (name, default, range, unit, doc).
+
+Each module declares its parameters as a list of :class:`ParamDef` (``PARAMS``) next to the code
+that uses them; :func:`default_store` collects them all. The MAVLink PARAM protocol, the docs
+(``python -m fc.params`` prints the table) and the controllers all read this one store.
+
+Names follow PX4 where PX4 has the same quantity (MIS_TAKEOFF_ALT, MPC_*, COM_*), are at most 16
+characters (the PARAM_VALUE limit), and every value is REAL32 on the wire.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    name: str
+    default: float
+    min: float
+    max: float
+    unit: str = ""
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if not (1 <= len(self.name) <= 16):
+            raise ValueError(f"parameter name {self.name!r} must be 1..16 characters")
+        if not (self.min <= self.default <= self.max):
+            raise ValueError(f"parameter {self.name}: default {self.default} outside [{self.min}, {self.max}]")
+
+
+class ParamError(ValueError):
+    """Refused parameter access; the message says why (unknown name, out of range, not finite)."""
+
+
+Listener = Callable[[str, float], None]
+
+
+class ParamStore:
+    """Ordered name -> value store with range checks and change listeners."""
+
+    def __init__(self, defs: Iterable[ParamDef]):
+        self._defs: dict[str, ParamDef] = {}
+        for d in defs:
+            if d.name in self._defs:
+                raise ValueError(f"parameter {d.name} defined twice")
+            self._defs[d.name] = d
+        self._names = list(self._defs)
+        self._index = {n: i for i, n in enumerate(self._names)}
+        self._values = {n: float(d.default) for n, d in self._defs.items()}
+        self._listeners: list[Listener] = []
+
+    # -- reading ---------------------------------------------------------------------------
+    def __contains__(self, name: str) -> bool:
+        return name in self._defs
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def names(self) -> list[str]:
+        return list(self._names)
+
+    def index(self, name: str) -> int:
+        return self._index[name]
+
+    def name_at(self, index: int) -> str:
+        return self._names[index]
+
+    def definition(self, name: str) -> ParamDef:
+        try:
+            return self._defs[name]
+        except KeyError:
+            raise ParamError(f"unknown parameter {name!r}") from None
+
+    def get(self, name: str) -> float:
+        try:
+            return self._values[name]
+        except KeyError:
+            raise ParamError(f"unknown parameter {name!r}") from None
+
+    def __getitem__(self, name: str) -> float:
+        return self.get(name)
+
+    # -- writing ---------------------------------------------------------------------------
+    def check(self, name: str, value: float) -> float:
+        """Return the value as float if it may be set, else raise ParamError saying why."""
+        d = self.definition(name)
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamError(f"{name}: not a number: {value!r}") from None
+        if not math.isfinite(v):
+            raise ParamError(f"{name}: value must be finite, got {v}")
+        if v < d.min or v > d.max:
+            raise ParamError(f"{name}: {v:g} outside [{d.min:g}, {d.max:g}] {d.unit}".rstrip())
+        return v
+
+    def set(self, name: str, value: float) -> float:
+        """Set a parameter (range-checked) and notify listeners. Returns the stored value."""
+        v = self.check(name, value)
+        if v != self._values[name]:
+            self._values[name] = v
+            for cb in list(self._listeners):
+                cb(name, v)
+        return v
+
+    def subscribe(self, cb: Listener) -> None:
+        self._listeners.append(cb)
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self._values)
+
+
+def all_param_defs() -> list[ParamDef]:
+    """Every parameter of the fc, in registry order (estimation, control, commander/navigation)."""
+    from fc.estimation import PARAMS as est
+    from fc.control import PARAMS as ctl
+
+    defs = list(est) + list(ctl)
+    try:
+        from fc.nav_params import PARAMS as nav  # commander / navigator / failsafes
+        defs += list(nav)
+    except ImportError:  # pragma: no cover - during bring-up only
+        pass
+    return defs
+
+
+def default_store() -> ParamStore:
+    return ParamStore(all_param_defs())
+
+
+def markdown_table(store: ParamStore | None = None) -> str:
+    store = store or default_store()
+    rows = ["| name | default | min | max | unit | meaning |", "|---|---|---|---|---|---|"]
+    for n in store.names():
+        d = store.definition(n)
+        rows.append(f"| `{n}` | {d.default:g} | {d.min:g} | {d.max:g} | {d.unit} | {d.doc} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(markdown_table())
