@@ -1,0 +1,253 @@
+"""Scenario schema (SPEC + extensions) and the World: events, payload, time, truth rows."""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import pytest
+
+from fc.airframe import ConfigError, G, Vehicle
+from sim_bridge.scenario import Scenario, load_scenario, parse_scenario
+from sim_bridge.sensors import NoiseConfig
+from sim_bridge.world import TRUTH_HEADER, World
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+BUNDLED = sorted(SCENARIOS.glob("*.toml"))
+
+
+def test_defaults_are_the_paper():
+    s = parse_scenario({})
+    assert s.vehicle == Vehicle() and s.noise == NoiseConfig() and s.events == ()
+    assert s.rate_hz == 500 and s.payload_mass == 0.0 and s.seed == 1
+
+
+def test_spec_example_parses():
+    s = parse_scenario({
+        "seed": 3, "rate_hz": 250,
+        "vehicle": {"mass": 0.5, "geometry": "x", "motor_tau": 0.03},
+        "payload": {"mass": 0.1},
+        "noise": {"accel": 0.1, "gyro_bias": [0.01, 0.0, 0.0], "accel_bias": 0.02},
+        "event": [{"t": 12.0, "force": [0.0, 0.0, -2.0], "duration": 0.5}, {"t": 10.0, "mass": 0.686}],
+    })
+    assert s.seed == 3 and s.rate_hz == 250 and s.vehicle.geometry == "x" and s.payload_mass == 0.1
+    assert s.noise.gyro_bias == (0.01, 0.0, 0.0) and s.noise.accel_bias == (0.02,) * 3
+    assert [e.t for e in s.events] == [10.0, 12.0]  # sorted
+    assert s.events[1].force_ned == (0.0, 0.0, -2.0) and s.events[1].duration == 0.5
+
+
+@pytest.mark.parametrize("doc,key", [
+    ({"nosie": {}}, "nosie"),
+    ({"noise": {"acel": 0.1}}, "noise.acel"),
+    ({"vehicle": {"masss": 1.0}}, "vehicle.masss"),
+    ({"payload": {"mas": 1.0}}, "payload.mas"),
+    ({"event": [{"t": 1.0, "mass": 1.0}, {"t": 2.0, "forse": [0, 0, 1]}]}, "event[1].forse"),
+    ({"setpoint": [{"t": 1.0, "zz": -1.0}]}, "setpoint[0].zz"),
+    ({"fc": {"mass_gues": 0.3}}, "fc.mass_gues"),
+    ({"home": {"latitude": 1.0}}, "home.latitude"),
+    ({"sensors": {"imu_hz": 100}}, "sensors.imu_hz"),
+    ({"environment": {"wnd": [0, 0, 0]}}, "environment.wnd"),
+])
+def test_unknown_key_refused_naming_it(doc, key):
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario(doc)
+    assert str(exc.value).startswith(f"{key}: unknown key"), str(exc.value)
+
+
+@pytest.mark.parametrize("doc,key", [
+    ({"rate_hz": 20}, "rate_hz"),
+    ({"rate_hz": 5000}, "rate_hz"),
+    ({"rate_hz": "fast"}, "rate_hz"),
+    ({"seed": -1}, "seed"),
+    ({"seed": 1.5}, "seed"),
+    ({"duration": 0}, "duration"),
+    ({"vehicle": {"mass": -0.1}}, "vehicle.mass"),
+    ({"vehicle": {"Ixx": math.nan}}, "vehicle.Ixx"),
+    ({"vehicle": {"geometry": "hexa"}}, "vehicle.geometry"),
+    ({"payload": {"mass": -0.1}}, "payload.mass"),
+    ({"noise": {"accel": math.nan}}, "noise.accel"),
+    ({"noise": {"gyro": -0.1}}, "noise.gyro"),
+    ({"noise": {"accel_bias": [0.1, 0.2]}}, "noise.accel_bias"),
+    ({"event": [{"mass": 0.6}]}, "event[0].t"),
+    ({"event": [{"t": -1.0, "mass": 0.6}]}, "event[0].t"),
+    ({"event": [{"t": 1.0, "mass": 0.0}]}, "event[0].mass"),
+    ({"event": [{"t": 1.0, "force": [0.0, 1.0]}]}, "event[0].force"),
+    ({"event": [{"t": 1.0, "force": [0.0, 1.0, math.inf]}]}, r"event[0].force[2]"),
+    ({"event": [{"t": 1.0, "force": [0, 0, 1], "duration": -1}]}, "event[0].duration"),
+    ({"event": [{"t": 1.0, "mass": 0.5, "duration": 1.0}]}, "event[0].duration"),
+    ({"event": [{"t": 1.0}]}, "event[0]"),
+    ({"event": [{"t": 1.0, "motor_efficiency": [1, 1, 1.5, 1]}]}, "event[0].motor_efficiency[2]"),
+    ({"event": [{"t": 1.0, "motor": 5, "efficiency": 0.5}]}, "event[0].motor"),
+    ({"event": [{"t": 1.0, "motor": 2}]}, "event[0].efficiency"),
+    ({"event": 3}, "event"),
+    ({"setpoint": [{"x": 1.0}]}, "setpoint[0].t"),
+    ({"setpoint": [{"t": 1.0, "z": 1.0}]}, "setpoint[0].z"),
+    ({"setpoint": [{"t": 2.0}, {"t": 1.0}]}, "setpoint[1].t"),
+    ({"fc": {"controller": "lqr"}}, "fc.controller"),
+    ({"fc": {"mass_guess": 0}}, "fc.mass_guess"),
+    ({"home": {"lat": 95.0}}, "home.lat"),
+    ({"sensors": {"gps_hz": 0}}, "sensors.gps_hz"),
+    ({"environment": {"drag": -1}}, "environment.drag"),
+    ({"noise": 1.0}, "noise"),
+])
+def test_bad_value_refused_naming_it(doc, key):
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario(doc)
+    assert str(exc.value).startswith(key + ":") or str(exc.value).startswith(key + " "), str(exc.value)
+
+
+def test_file_errors_name_the_file(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_scenario(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("rate_hz = \n")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        load_scenario(bad)
+    bad.write_text("[noise]\nacel = 0.1\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: noise.acel: unknown key"):
+        load_scenario(bad)
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=lambda p: p.name)
+def test_bundled_scenarios_load(path):
+    s = load_scenario(path)
+    assert isinstance(s, Scenario) and s.duration_s == 30.0
+    assert s.setpoints[0].t == 1.0 and s.setpoints[0].z == -1.0
+    World(s)
+
+
+def test_bundled_set_is_complete():
+    names = {p.stem for p in BUNDLED}
+    assert {"paper_tracking", "mass_change", "noise_low", "noise_high", "disturbance"} <= names
+    assert load_scenario(SCENARIOS / "paper_tracking.toml").fc.mass_guess == pytest.approx(0.340)
+    hi, lo = load_scenario(SCENARIOS / "noise_high.toml"), load_scenario(SCENARIOS / "noise_low.toml")
+    for k in ("accel", "gyro", "mag", "baro_alt", "gps_pos", "gps_vel"):
+        assert getattr(hi.noise, k) == pytest.approx(4 * getattr(lo.noise, k))
+    for name in ("mass_change", "noise_low", "noise_high"):
+        evs = load_scenario(SCENARIOS / f"{name}.toml").events
+        assert [(e.t, e.mass) for e in evs] == [(10.0, 0.686), (20.0, 0.486)]
+
+
+def test_setpoints_carry_missing_axes():
+    s = parse_scenario({"setpoint": [{"t": 1.0, "z": -1.0}, {"t": 5.0, "x": 2.0, "yaw_deg": 90}]})
+    a, b = s.setpoints
+    assert (a.x, a.y, a.z, a.yaw_deg) == (0.0, 0.0, -1.0, None) and math.isnan(a.yaw_rad)
+    assert (b.x, b.y, b.z) == (2.0, 0.0, -1.0) and b.yaw_rad == pytest.approx(math.pi / 2)
+    assert s.setpoint_at(0.5) is None and s.setpoint_at(1.0) is a and s.setpoint_at(99.0) is b
+
+
+# -- World ---------------------------------------------------------------------------------------
+def hover_u(world: World) -> float:
+    v = world.scenario.vehicle
+    return math.sqrt(world.mass * G / (4.0 * v.b)) / v.w_max
+
+
+def test_time_and_first_sample():
+    w = World(parse_scenario({"rate_hz": 300}))
+    s = w.first_sample()
+    assert s.time_us == 0 and w.time_us == 0 and s.az == pytest.approx(-G)
+    times = [w.step([0.0] * 4, 0.0).time_us for _ in range(300)]
+    assert times[0] == 3333 and times[-1] == 1_000_000
+    assert all(b > a for a, b in zip(times, times[1:]))
+    assert w.step([0] * 4) is s  # one reused instance
+
+
+def test_rests_on_ground_then_hovers_at_w_hover():
+    w = World(parse_scenario({}))
+    for _ in range(1000):
+        s = w.step([0.0] * 4, 0.0)
+    assert w.truth.z == 0.0 and s.az == pytest.approx(-G)
+    w.plant.z = -1.0  # put it in the air, rotors at hover speed
+    w.plant.w[:] = [w.scenario.vehicle.w_hover] * 4
+    u = [hover_u(w)] * 4
+    for _ in range(1000):
+        w.step(u, 0.0)
+    assert w.truth.z == pytest.approx(-1.0, abs=1e-6)
+
+
+def test_mass_event_applied_at_its_time():
+    w = World(parse_scenario({"rate_hz": 500, "event": [{"t": 0.5, "mass": 0.686}, {"t": 1.0, "mass": 0.486}]}))
+    masses = []
+    for _ in range(750):
+        w.step([0.0] * 4, 0.0)
+        masses.append(w.truth_row()[13])
+    # the step starting at t = 0.5 s (the 251st) integrates with the new mass
+    assert masses[249] == 0.486 and masses[250] == 0.686
+    assert masses[499] == 0.686 and masses[500] == 0.486
+    assert w.mass == 0.486
+
+
+def test_force_event_duration():
+    w = World(parse_scenario({"environment": {"drag": 0.0},
+                              "event": [{"t": 0.1, "force": [0.0, 0.0, -10.0], "duration": 0.2}]}))
+    active = []
+    for _ in range(200):
+        w.step([0.0] * 4)  # the force is set at the start of a step
+        active.append(w.plant.ext_force_ned[2] != 0.0)
+    assert active.index(True) == 50 and sum(active) == 100  # 0.2 s at 500 Hz from t = 0.1 s
+    assert w.plant.ext_force_ned == [0.0, 0.0, 0.0]
+    assert w.truth.z < -0.01  # 10 N up lifted the 0.486 kg vehicle
+
+
+def test_wind_and_motor_events():
+    w = World(parse_scenario({"event": [
+        {"t": 0.0, "wind": [1.0, 0.0, 0.0]},
+        {"t": 0.01, "wind": [3.0, 0.0, 0.0], "duration": 0.02},
+        {"t": 0.02, "motor": 3, "efficiency": 0.5},
+        {"t": 0.03, "motor_efficiency": [1.0, 0.9, 1.0, 1.0]}]}))
+    assert w.plant.wind_ned == [1.0, 0.0, 0.0]
+    seen = []
+    for _ in range(25):
+        w.step([0.0] * 4)
+        seen.append((w.plant.wind_ned[0], tuple(w.plant.motor_efficiency)))
+    assert seen[5][0] == 4.0 and seen[-1][0] == 1.0
+    assert seen[12][1] == (1.0, 1.0, 0.5, 1.0) and seen[-1][1] == (1.0, 0.9, 1.0, 1.0)
+
+
+def test_payload_and_gripper_latch():
+    w = World(parse_scenario({"payload": {"mass": 0.2}}))
+    assert w.payload_attached and w.mass == pytest.approx(0.686)
+    w.step([0.0] * 4, 0.0)  # zeros change nothing
+    assert w.mass == pytest.approx(0.686)
+    w.step([0.0] * 4, 1.0)  # release
+    assert not w.payload_attached and w.mass == pytest.approx(0.486)
+    w.step([0.0] * 4, 0.0)
+    assert w.mass == pytest.approx(0.486)
+    w.step([0.0] * 4, -1.0)  # grab
+    assert w.mass == pytest.approx(0.686)
+    w.step([0.0] * 4, math.nan)  # garbage changes nothing
+    assert w.payload_attached
+
+
+def test_bad_controls_are_safe():
+    w = World(parse_scenario({"vehicle": {"motor_tau": 0.0}}))
+    w.step([math.nan, -1.0, 2.0, 0.5], 0.0)
+    vm = w.scenario.vehicle.w_max
+    assert w.plant.w == [0.0, 0.0, vm, 0.5 * vm]
+
+
+def test_truth_row_and_gps():
+    w = World(parse_scenario({}))
+    assert len(TRUTH_HEADER.split(",")) == len(w.truth_row()) == 18
+    assert TRUTH_HEADER.startswith("t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,mass,w1")
+    fixes = [w.gps_due()]
+    for _ in range(500):
+        w.step([0.0] * 4)
+        fixes.append(w.gps_due())
+    got = [g.time_us for g in fixes if g is not None]
+    assert got == [k * 100000 for k in range(11)]
+
+
+def test_world_step_cost_reported():
+    w = World(load_scenario(SCENARIOS / "noise_high.toml"))
+    w.plant.z = -100.0
+    u = [hover_u(w)] * 4
+    w.first_sample()
+    n = 5000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        w.step(u, 0.0)
+        w.gps_due()
+    us = (time.perf_counter() - t0) / n * 1e6
+    print(f"World.step + gps_due: {us:.2f} us")
+    assert us < 150.0
