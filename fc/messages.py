@@ -80,7 +80,10 @@ class StateEstimate:
     az_up: float = 0.0  # measured vertical acceleration (z up, gravity removed), m/s^2
     # super-twisting observer internals (for logs and the paper's figures)
     alt_obs_err_m: float = 0.0  # baro altitude minus observed altitude
-    att_obs_err: tuple = (0.0, 0.0, 0.0)  # angle measurement minus observed angle, rad
+    att_obs_err: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # filter angle - observed angle, rad
+    droll: float = 0.0  # super-twisting observers' Euler-rate estimates, rad/s (logs, Fig. 7)
+    dpitch: float = 0.0
+    dyaw: float = 0.0
     # health
     attitude_valid: bool = False
     alt_valid: bool = False
