@@ -1,0 +1,42 @@
+"""fc.control: reference generator, altitude ASMC + attitude SMC (the paper), PX4-style PID
+baseline, mixer. See docs/CONTROL.md for the laws, frames and gain choices.
+
+Public API::
+
+    PARAMS                                   every parameter of this package (list[ParamDef])
+    ReferenceGenerator(store)                .update(sp, est, dt) -> Reference, .reset(est)
+    AsmcController(vehicle, store)           .update(est, ref, dt) -> Wrench, .mass_hat, .reset(est)
+    PidController(vehicle, store)            same interface (mass_hat = nominal mass)
+    Mixer(vehicle)                           .mix(wrench, u_out) -> bool (saturated)
+    make_controller(vehicle, store)          the controller FC_CTRL selects (0 ASMC, 1 PID)
+    ControlChain(vehicle, store)             refgen -> controller -> mixer with idle / arming /
+                                             FC_CTRL hand-over handled: .control(sp, est, dt, armed)
+"""
+from __future__ import annotations
+
+from fc.airframe import Vehicle
+
+from ._tunable import PARAMS_COMMON, wrap_pi
+from .altitude import PARAMS as _P_ALT, AltitudeAsmc, ned_to_up
+from .asmc import AsmcController
+from .attitude import PARAMS as _P_ATT, AttitudeSmc
+from .chain import PARAMS as _P_CHAIN, ControlChain
+from .mixer import Mixer
+from .pid import PARAMS as _P_PID, PidController
+from .position import PARAMS as _P_POS, accel_to_attitude
+from .refgen import PARAMS as _P_REF, ReferenceGenerator, sqrt_controller
+
+PARAMS = list(_P_PID[:1]) + list(_P_ALT) + list(_P_ATT) + list(_P_POS) + list(_P_REF) + list(_P_PID[1:]) \
+    + list(PARAMS_COMMON) + list(_P_CHAIN)
+
+
+def make_controller(vehicle: Vehicle, store):
+    """The controller FC_CTRL selects: 0 -> AsmcController, 1 -> PidController."""
+    return PidController(vehicle, store) if int(store.get("FC_CTRL")) == 1 else AsmcController(vehicle, store)
+
+
+__all__ = [
+    "PARAMS", "ReferenceGenerator", "AsmcController", "PidController", "Mixer", "make_controller",
+    "ControlChain", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "wrap_pi", "accel_to_attitude",
+    "sqrt_controller",
+]

@@ -1,0 +1,196 @@
+"""The paper's controller: altitude ASMC with mass estimation + attitude SMC + a PD position loop.
+
+``AsmcController(vehicle, store).update(est, ref, dt) -> Wrench`` (one reused Wrench):
+
+1. altitude ASMC (:mod:`fc.control.altitude`, z up inside) -> U1 and m_hat;
+2. horizontal loop (NED): ``v_sp = v_ref + MPC_XY_P (p_ref - p)`` (|v_sp| <= MPC_XY_VEL_MAX),
+   ``a_sp = a_ref + MPC_XY_VEL_P_ACC (v_sp - v)``; converted to roll/pitch set-points with the
+   altitude loop's commanded specific force ``w`` and the tilt limit (:mod:`fc.control.position`);
+3. attitude SMC (:mod:`fc.control.attitude`) on the filtered roll/pitch set-points and the yaw
+   reference -> torques.
+
+A non-finite value in the estimate or the reference (or dt) leaves every state untouched and
+returns the last wrench (``input_fault`` True): NaN never enters m_hat or a filter; the core
+decides the failsafe. ``reset(est)`` starts from the current attitude with zero surfaces.
+"""
+from __future__ import annotations
+
+import math
+
+from fc.airframe import G, Vehicle
+from fc.messages import Reference, StateEstimate, Wrench
+
+from ._tunable import Tunable
+from .altitude import AltitudeAsmc
+from .attitude import AttitudeSmc
+from .position import GZ_MIN
+
+_atan = math.atan
+_sin = math.sin
+_cos = math.cos
+_sqrt = math.sqrt
+_tan = math.tan
+DT_MAX = 0.05
+
+
+class AsmcController(Tunable):
+    """Adaptive sliding-mode controller (the paper). See the module docstring."""
+
+    name = "asmc"
+    _BIND = (
+        ("MPC_XY_P", "kp_xy", 1.0, True),
+        ("MPC_XY_VEL_P_ACC", "kv_xy", 1.0, True),
+        ("MPC_XY_VEL_MAX", "vxy_max", 1.0, False),
+        ("MPC_TILTMAX_AIR", "tilt_max", math.pi / 180.0, False),
+    )
+
+    def __init__(self, vehicle: Vehicle, store):
+        self.vehicle = vehicle
+        self.alt = AltitudeAsmc(vehicle.thrust_max, store)
+        self.att = AttitudeSmc(vehicle, store)
+        self._bind_params(store)
+        self.wrench = Wrench(thrust=self.alt.m_hat * G)
+        self.omega_bar = 0.0  # sum s_i w_i of the last commanded rotor speeds (set by the caller)
+        self.input_fault = False
+        self.tilt_limited = False
+        self.acc_sp_x = self.acc_sp_y = 0.0
+        self.roll_c = self.pitch_c = 0.0
+
+    def _derive(self) -> None:
+        self._tan_tilt = _tan(self.tilt_max)
+
+    # -- flags the core sets ------------------------------------------------------------------
+    @property
+    def adapt_enabled(self) -> bool:
+        return self.alt.adapt_enabled
+
+    @adapt_enabled.setter
+    def adapt_enabled(self, v: bool) -> None:
+        self.alt.adapt_enabled = bool(v)
+
+    @property
+    def thrust_limited(self) -> bool:
+        return self.alt.thrust_limited
+
+    @thrust_limited.setter
+    def thrust_limited(self, v: bool) -> None:
+        self.alt.thrust_limited = bool(v)
+
+    # -- logs -----------------------------------------------------------------------------------
+    @property
+    def mass_hat(self) -> float:
+        return self.alt.m_hat
+
+    @mass_hat.setter
+    def mass_hat(self, m: float) -> None:
+        self.alt.m_hat = self.alt._project(float(m))
+
+    s_z = property(lambda self: self.alt.s)
+    e_z = property(lambda self: self.alt.e)
+    w_reg = property(lambda self: self.alt.w)
+    u1 = property(lambda self: self.alt.u1)
+    dm_hat = property(lambda self: self.alt.dm_hat)
+    adapting = property(lambda self: self.alt.adapting)
+    s_roll = property(lambda self: self.att.s_roll)
+    s_pitch = property(lambda self: self.att.s_pitch)
+    s_yaw = property(lambda self: self.att.s_yaw)
+    roll_d = property(lambda self: self.att.roll_d)
+    pitch_d = property(lambda self: self.att.pitch_d)
+    yaw_d = property(lambda self: self.att.yaw_d)
+    e_roll = property(lambda self: self.att.e_roll)
+    e_pitch = property(lambda self: self.att.e_pitch)
+    e_yaw = property(lambda self: self.att.e_yaw)
+
+    # -------------------------------------------------------------------------------------------
+    def reset(self, est: StateEstimate | None = None, keep_mass: bool = False,
+              thrust: float | None = None) -> None:
+        """Zero the surfaces and filters at the current attitude. m_hat goes back to ASMC_M0
+        unless ``keep_mass``; with ``thrust`` (N) m_hat is set so that U1 = thrust (hand-over)."""
+        self._snap_gains()
+        self._running = False
+        roll = pitch = 0.0
+        if est is not None and (est.roll + est.pitch) - (est.roll + est.pitch) == 0.0:
+            roll, pitch = est.roll, est.pitch
+        cc = _cos(roll) * _cos(pitch)
+        self.alt.reset(keep_mass=keep_mass, thrust=thrust, cc=cc)
+        self.att.reset(roll, pitch)
+        if est is not None and est.yaw - est.yaw == 0.0:
+            self.att.yaw_d = est.yaw
+        w = self.wrench
+        w.thrust = self.alt.u1
+        w.tx = w.ty = w.tz = 0.0
+        self.input_fault = False
+        self.roll_c, self.pitch_c = roll, pitch
+
+    def update(self, est: StateEstimate, ref: Reference, dt: float) -> Wrench:
+        x = est.x
+        y = est.y
+        z = est.z
+        vx = est.vx
+        vy = est.vy
+        vz = est.vz
+        roll = est.roll
+        pitch = est.pitch
+        chk = (x + y + z + vx + vy + vz + roll + pitch + est.yaw + est.p + est.q + est.r
+               + ref.x + ref.y + ref.z + ref.vx + ref.vy + ref.vz + ref.ax + ref.ay + ref.az
+               + ref.yaw + ref.yaw_rate + ref.yaw_acc + dt)
+        if chk - chk != 0.0 or not dt > 0.0:
+            self.input_fault = True
+            return self.wrench
+        self.input_fault = False
+        if dt > DT_MAX:
+            dt = DT_MAX
+        self._running = True
+        if self._slewing:
+            self._slew(dt)
+        # 1. altitude (z up inside AltitudeAsmc: z_up = -z_ned)
+        cc = _cos(roll) * _cos(pitch)
+        alt = self.alt
+        u1 = alt.update(-z, -vz, -ref.z, -ref.vz, -ref.az, cc, dt)
+        # 2. horizontal loop (NED)
+        kp = self.kp_xy
+        vsx = ref.vx + kp * (ref.x - x)
+        vsy = ref.vy + kp * (ref.y - y)
+        n2 = vsx * vsx + vsy * vsy
+        vm = self.vxy_max
+        if n2 > vm * vm:
+            f = vm / _sqrt(n2)
+            vsx *= f
+            vsy *= f
+        kv = self.kv_xy
+        ax = ref.ax + kv * (vsx - vx)
+        ay = ref.ay + kv * (vsy - vy)
+        self.acc_sp_x = ax
+        self.acc_sp_y = ay
+        # acceleration -> roll/pitch commands: fc.control.position.accel_to_attitude, inlined
+        gz = alt.w  # commanded vertical specific force (m/s^2), g in hover
+        if gz < GZ_MIN:
+            gz = GZ_MIN
+        lim = gz * self._tan_tilt
+        n2 = ax * ax + ay * ay
+        if n2 > lim * lim:
+            f = lim / _sqrt(n2)
+            ax *= f
+            ay *= f
+            self.tilt_limited = True
+        else:
+            self.tilt_limited = False
+        yaw = est.yaw
+        c = _cos(yaw)
+        s = _sin(yaw)
+        pitch_c = _atan((s * ay + c * ax) / -gz)
+        roll_c = _atan((c * ay - s * ax) * _cos(pitch_c) / gz)
+        self.roll_c = roll_c
+        self.pitch_c = pitch_c
+        # 3. attitude SMC
+        att = self.att
+        att.update(est, roll_c, pitch_c, ref.yaw, ref.yaw_rate, ref.yaw_acc, self.omega_bar, dt)
+        w = self.wrench
+        w.thrust = u1
+        w.tx = att.tx
+        w.ty = att.ty
+        w.tz = att.tz
+        return w
+
+
+__all__ = ["AsmcController"]

@@ -1,0 +1,354 @@
+"""PX4-style cascaded PID baseline on the same interfaces as the ASMC.
+
+Structure and default gains are PX4's multicopter position / attitude / rate controllers
+(``PositionControl``, ``AttitudeControl``, ``RateControl``)::
+
+    v_sp  = v_ref + MPC_XY_P (p_ref - p)                      (|v_sp,xy| <= MPC_XY_VEL_MAX)
+    v_sp,z= v_refz + MPC_Z_P (z_ref - z)                      (in [-MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN])
+    a_sp  = a_ref + P_acc (v_sp - v) + I_acc int(v_sp - v) - D_acc dv/dt     (per axis, NED)
+    thrust direction from (-a_x, -a_y, g), tilt-limited to MPC_TILTMAX_AIR (PX4 `limitTilt`)
+    U1    = m_nom (g - a_z) / cos(tilt)                      (PX4: thr = (a_z - g) thr_hover / g / cos)
+    rate_sp = MC_*_P (angle_d - angle)  (+ yaw-rate feed-forward), limited to MC_*RATE_MAX
+    torque = scale_axis * (P e + I int(e) - D d(rate)/dt)    (PX4 normalised rate PID)
+
+* No hover-thrust estimator: ``m_nom = MPC_THR_HOVER thrust_max / g`` (MPC_THR_HOVER = 0: the
+  airframe's mass, i.e. 0.499 for Table I), and ``mass_hat`` is that nominal mass.
+* PX4's rate loop works in *normalised* torque (1 = the full authority its control allocator gives
+  that axis). Here the output is multiplied by this vehicle's authority per axis,
+  :meth:`Mixer.torque_scale_px4` (PX4's column normalisation of the allocation pseudo-inverse),
+  so MC_ROLLRATE_P = 0.15 means what it means on a PX4 vehicle: '+' Table I 0.844 N m (roll/pitch)
+  and 0.0731 N m (yaw); quad-X 1.19 N m and 0.0731 N m.
+* Anti-windup: vertical integrator frozen while the thrust is at a limit in the error's direction
+  and bounded by g; horizontal integrators use PX4's tracking anti-windup (gain 2 / P_acc) against
+  the tilt limit; rate integrators use PX4's i-factor, the MC_*R_INT_LIM bounds, and freeze while
+  the mixer reports a cut on that axis group (``mix_rp_cut`` / ``mix_yaw_cut``, set by the caller).
+* Bumpless MPC_THR_HOVER changes: the vertical integrator absorbs the change of m_nom (as PX4 does
+  when its hover thrust estimate moves), so the thrust does not step.
+"""
+from __future__ import annotations
+
+import math
+
+from fc.airframe import G, Vehicle
+from fc.messages import Reference, StateEstimate, Wrench
+from fc.params import ParamDef
+
+from ._tunable import TWO_PI, Tunable
+from .mixer import Mixer
+
+_sqrt = math.sqrt
+_cos = math.cos
+_sin = math.sin
+_atan = math.atan
+_exp = math.exp
+_rem = math.remainder
+DEG = math.pi / 180.0
+DT_MAX = 0.05
+I_FACTOR_RATE = 400.0 * DEG  # PX4: integral reduced for rate errors approaching 400 deg/s
+TINY = 1e-30  # decaying filter states below this are set to 0 (no subnormal floats)
+
+PARAMS = [
+    ParamDef("FC_CTRL", 0.0, 0.0, 1.0, "", "controller: 0 adaptive SMC (the paper), 1 PX4-style PID baseline"),
+    ParamDef("MPC_XY_VEL_I_ACC", 0.4, 0.0, 10.0, "1/s^2", "PID: horizontal velocity integral gain"),
+    ParamDef("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0, "", "PID: horizontal velocity derivative gain"),
+    ParamDef("MPC_Z_P", 1.0, 0.0, 5.0, "1/s", "PID: vertical position gain"),
+    ParamDef("MPC_Z_VEL_P_ACC", 4.0, 0.0, 20.0, "1/s", "PID: vertical velocity proportional gain"),
+    ParamDef("MPC_Z_VEL_I_ACC", 2.0, 0.0, 10.0, "1/s^2", "PID: vertical velocity integral gain"),
+    ParamDef("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0, "", "PID: vertical velocity derivative gain"),
+    ParamDef("MPC_THR_HOVER", 0.0, 0.0, 0.9, "",
+             "PID: hover collective thrust / thrust_max; 0 = from the airframe mass (0.499 for Table I)"),
+    ParamDef("MPC_VELD_LP", 5.0, 0.5, 50.0, "Hz", "PID: cut-off of the velocity-derivative low-pass"),
+    ParamDef("MC_ROLL_P", 6.5, 0.0, 15.0, "1/s", "PID: roll angle gain"),
+    ParamDef("MC_PITCH_P", 6.5, 0.0, 15.0, "1/s", "PID: pitch angle gain"),
+    ParamDef("MC_YAW_P", 2.8, 0.0, 10.0, "1/s", "PID: yaw angle gain"),
+    ParamDef("MC_ROLLRATE_P", 0.15, 0.0, 1.0, "", "PID: roll rate P (PX4 normalised torque per rad/s)"),
+    ParamDef("MC_ROLLRATE_I", 0.2, 0.0, 2.0, "", "PID: roll rate I (PX4 normalised)"),
+    ParamDef("MC_ROLLRATE_D", 0.003, 0.0, 0.05, "", "PID: roll rate D (PX4 normalised)"),
+    ParamDef("MC_PITCHRATE_P", 0.15, 0.0, 1.0, "", "PID: pitch rate P (PX4 normalised)"),
+    ParamDef("MC_PITCHRATE_I", 0.2, 0.0, 2.0, "", "PID: pitch rate I (PX4 normalised)"),
+    ParamDef("MC_PITCHRATE_D", 0.003, 0.0, 0.05, "", "PID: pitch rate D (PX4 normalised)"),
+    ParamDef("MC_YAWRATE_P", 0.2, 0.0, 1.0, "", "PID: yaw rate P (PX4 normalised)"),
+    ParamDef("MC_YAWRATE_I", 0.1, 0.0, 2.0, "", "PID: yaw rate I (PX4 normalised)"),
+    ParamDef("MC_YAWRATE_D", 0.0, 0.0, 0.05, "", "PID: yaw rate D (PX4 normalised)"),
+    ParamDef("MC_ROLLRATE_MAX", 220.0, 10.0, 1800.0, "deg/s", "PID: maximum roll rate set-point"),
+    ParamDef("MC_PITCHRATE_MAX", 220.0, 10.0, 1800.0, "deg/s", "PID: maximum pitch rate set-point"),
+    ParamDef("MC_YAWRATE_MAX", 200.0, 10.0, 1800.0, "deg/s", "PID: maximum yaw rate set-point"),
+    ParamDef("MC_RR_INT_LIM", 0.3, 0.0, 1.0, "", "PID: roll rate integrator limit (normalised torque)"),
+    ParamDef("MC_PR_INT_LIM", 0.3, 0.0, 1.0, "", "PID: pitch rate integrator limit (normalised torque)"),
+    ParamDef("MC_YR_INT_LIM", 0.3, 0.0, 1.0, "", "PID: yaw rate integrator limit (normalised torque)"),
+    ParamDef("MC_DTERM_CUTOFF", 30.0, 1.0, 200.0, "Hz", "PID: cut-off of the rate-derivative low-pass"),
+]
+
+
+class PidController(Tunable):
+    """PX4-style cascade. ``update(est, ref, dt) -> Wrench``, ``mass_hat`` (nominal), ``reset``."""
+
+    name = "pid"
+    # interface parity with the ASMC for loggers (no sliding surfaces, no adaptation here)
+    s_z = s_roll = s_pitch = s_yaw = 0.0
+    dm_hat = 0.0
+    adapting = False
+    _BIND = (
+        ("MPC_XY_P", "kp_xy", 1.0, True),
+        ("MPC_XY_VEL_P_ACC", "kv_xy", 1.0, True),
+        ("MPC_XY_VEL_I_ACC", "ki_xy", 1.0, True),
+        ("MPC_XY_VEL_D_ACC", "kd_xy", 1.0, True),
+        ("MPC_Z_P", "kp_z", 1.0, True),
+        ("MPC_Z_VEL_P_ACC", "kv_z", 1.0, True),
+        ("MPC_Z_VEL_I_ACC", "ki_z", 1.0, True),
+        ("MPC_Z_VEL_D_ACC", "kd_z", 1.0, True),
+        ("MPC_THR_HOVER", "thr_hover", 1.0, False),
+        ("MPC_VELD_LP", "veld_lp", 1.0, False),
+        ("MPC_XY_VEL_MAX", "vxy_max", 1.0, False),
+        ("MPC_Z_VEL_MAX_UP", "vz_up", 1.0, False),
+        ("MPC_Z_VEL_MAX_DN", "vz_dn", 1.0, False),
+        ("MPC_TILTMAX_AIR", "tilt_max", DEG, False),
+        ("MPC_THR_MIN", "thr_min", 1.0, False),
+        ("MC_ROLL_P", "ka_r", 1.0, True),
+        ("MC_PITCH_P", "ka_p", 1.0, True),
+        ("MC_YAW_P", "ka_y", 1.0, True),
+        ("MC_ROLLRATE_P", "rp_r", 1.0, True),
+        ("MC_ROLLRATE_I", "ri_r", 1.0, True),
+        ("MC_ROLLRATE_D", "rd_r", 1.0, True),
+        ("MC_PITCHRATE_P", "rp_p", 1.0, True),
+        ("MC_PITCHRATE_I", "ri_p", 1.0, True),
+        ("MC_PITCHRATE_D", "rd_p", 1.0, True),
+        ("MC_YAWRATE_P", "rp_y", 1.0, True),
+        ("MC_YAWRATE_I", "ri_y", 1.0, True),
+        ("MC_YAWRATE_D", "rd_y", 1.0, True),
+        ("MC_ROLLRATE_MAX", "rmax_r", DEG, False),
+        ("MC_PITCHRATE_MAX", "rmax_p", DEG, False),
+        ("MC_YAWRATE_MAX", "rmax_y", DEG, False),
+        ("MC_RR_INT_LIM", "ilim_r", 1.0, False),
+        ("MC_PR_INT_LIM", "ilim_p", 1.0, False),
+        ("MC_YR_INT_LIM", "ilim_y", 1.0, False),
+        ("MC_DTERM_CUTOFF", "dterm_hz", 1.0, False),
+    )
+
+    def __init__(self, vehicle: Vehicle, store):
+        self.vehicle = vehicle
+        self.thrust_max = vehicle.thrust_max
+        self.scale_r, self.scale_p, self.scale_y = Mixer(vehicle).torque_scale_px4()
+        self._dt = -1.0
+        self.m_nom = vehicle.mass
+        self._bind_params(store)
+        self.wrench = Wrench()
+        self.omega_bar = 0.0  # unused (interface parity with the ASMC)
+        self.adapt_enabled = False  # no estimator: interface parity
+        self.thrust_limited = False
+        self.mix_rp_cut = False
+        self.mix_yaw_cut = False
+        self.input_fault = False
+        self._az_last = 0.0
+        self.reset()
+
+    def _derive(self) -> None:
+        self.m_nom = self.thr_hover * self.thrust_max / G if self.thr_hover > 0.0 else self.vehicle.mass
+        self._tan_tilt = math.tan(self.tilt_max)
+        self._dt = -1.0
+
+    def _on_param_applied(self, attr: str) -> None:
+        if attr == "thr_hover":  # bumpless: the vertical integrator absorbs the new hover thrust
+            m_old = self.m_nom
+            m_new = self.thr_hover * self.thrust_max / G if self.thr_hover > 0.0 else self.vehicle.mass
+            if self._running and m_new > 0.0:
+                iz = self.iz + (G - self._az_last) * (1.0 - m_old / m_new)
+                self.iz = G if iz > G else (-G if iz < -G else iz)
+                self._az_last = G - (G - self._az_last) * m_old / m_new
+
+    @property
+    def mass_hat(self) -> float:
+        return self.m_nom
+
+    def reset(self, est: StateEstimate | None = None, keep_mass: bool = True,
+              thrust: float | None = None) -> None:
+        """Integrators to zero (or, with ``thrust``, the vertical one such that U1 = thrust)."""
+        self._snap_gains()
+        self._running = False
+        self.ix = self.iy = self.iz = 0.0
+        if thrust is not None and thrust - thrust == 0.0 and self.m_nom > 0.0:
+            iz = G - thrust / self.m_nom
+            self.iz = G if iz > G else (-G if iz < -G else iz)
+        self.ir = self.ip = self.iyaw = 0.0
+        self._vdx = self._vdy = self._vdz = 0.0
+        self._dp = self._dq = self._dr = 0.0
+        ok = est is not None
+        if ok:
+            vals = (est.vx, est.vy, est.vz, est.p, est.q, est.r, est.roll, est.pitch, est.yaw)
+            ok = all(v - v == 0.0 for v in vals)
+        if ok:
+            self._vx0, self._vy0, self._vz0 = est.vx, est.vy, est.vz
+            self._p0, self._q0, self._r0 = est.p, est.q, est.r
+            self.roll_d, self.pitch_d, self.yaw_d = est.roll, est.pitch, est.yaw
+        else:
+            self._vx0 = self._vy0 = self._vz0 = 0.0
+            self._p0 = self._q0 = self._r0 = 0.0
+            self.roll_d = self.pitch_d = self.yaw_d = 0.0
+        self._az_last = self.iz
+        w = self.wrench
+        w.thrust = self.m_nom * (G - self.iz)
+        w.tx = w.ty = w.tz = 0.0
+        self.u1 = w.thrust
+        self.e_z = 0.0
+        self.input_fault = False
+
+    def update(self, est: StateEstimate, ref: Reference, dt: float) -> Wrench:
+        x = est.x
+        y = est.y
+        z = est.z
+        vx = est.vx
+        vy = est.vy
+        vz = est.vz
+        roll = est.roll
+        pitch = est.pitch
+        yaw = est.yaw
+        p = est.p
+        q = est.q
+        r = est.r
+        chk = (x + y + z + vx + vy + vz + roll + pitch + yaw + p + q + r
+               + ref.x + ref.y + ref.z + ref.vx + ref.vy + ref.vz + ref.ax + ref.ay + ref.az
+               + ref.yaw + ref.yaw_rate + ref.yaw_acc + dt)
+        if chk - chk != 0.0 or not dt > 0.0:
+            self.input_fault = True
+            return self.wrench
+        self.input_fault = False
+        if dt > DT_MAX:
+            dt = DT_MAX
+        self._running = True
+        if self._slewing:
+            self._slew(dt)
+        if dt != self._dt:
+            self._dt = dt
+            self._al_v = 1.0 - _exp(-TWO_PI * self.veld_lp * dt)
+            self._al_d = 1.0 - _exp(-TWO_PI * self.dterm_hz * dt)
+        # ---- position P -> velocity set-point
+        kp = self.kp_xy
+        vsx = ref.vx + kp * (ref.x - x)
+        vsy = ref.vy + kp * (ref.y - y)
+        n2 = vsx * vsx + vsy * vsy
+        vm = self.vxy_max
+        if n2 > vm * vm:
+            f = vm / _sqrt(n2)
+            vsx *= f
+            vsy *= f
+        vsz = ref.vz + self.kp_z * (ref.z - z)
+        if vsz < -self.vz_up:
+            vsz = -self.vz_up
+        elif vsz > self.vz_dn:
+            vsz = self.vz_dn
+        # ---- velocity derivative (low-passed numerical derivative, PX4 MPC_VELD_LP)
+        al = self._al_v
+        idt = 1.0 / dt
+        vdx = self._vdx + al * ((vx - self._vx0) * idt - self._vdx)
+        vdy = self._vdy + al * ((vy - self._vy0) * idt - self._vdy)
+        vdz = self._vdz + al * ((vz - self._vz0) * idt - self._vdz)
+        # flush decaying states to zero before they turn subnormal (x86 subnormals are ~100x slower)
+        self._vdx = vdx if (vdx > TINY or vdx < -TINY) else 0.0
+        self._vdy = vdy if (vdy > TINY or vdy < -TINY) else 0.0
+        self._vdz = vdz if (vdz > TINY or vdz < -TINY) else 0.0
+        self._vx0 = vx
+        self._vy0 = vy
+        self._vz0 = vz
+        # ---- velocity PID -> acceleration set-point (NED)
+        evx = vsx - vx
+        evy = vsy - vy
+        evz = vsz - vz
+        kv = self.kv_xy
+        kd = self.kd_xy
+        ax = ref.ax + kv * evx + self.ix - kd * self._vdx
+        ay = ref.ay + kv * evy + self.iy - kd * self._vdy
+        az = ref.az + self.kv_z * evz + self.iz - self.kd_z * self._vdz
+        self._az_last = az
+        # ---- thrust direction from (-ax, -ay, g), tilt-limited; collective from the vertical demand
+        lim = G * self._tan_tilt
+        ah2 = ax * ax + ay * ay
+        axl = ax
+        ayl = ay
+        if ah2 > lim * lim:
+            f = lim / _sqrt(ah2)
+            axl = ax * f
+            ayl = ay * f
+            ah2 = lim * lim
+        cos_tilt = G / _sqrt(ah2 + G * G)
+        u1 = self.m_nom * (G - az) / cos_tilt
+        u1_min = self.thr_min * self.thrust_max
+        at_min = u1 <= u1_min
+        at_max = u1 >= self.thrust_max
+        if at_min:
+            u1 = u1_min
+        elif at_max:
+            u1 = self.thrust_max
+        # ---- integrators (PX4 anti-windup)
+        if not ((at_min and evz >= 0.0) or (at_max and evz <= 0.0)):
+            iz = self.iz + self.ki_z * evz * dt
+            self.iz = G if iz > G else (-G if iz < -G else iz)
+        arw = 2.0 / kv if kv > 1e-6 else 0.0
+        ki = self.ki_xy
+        self.ix += ki * (evx - arw * (ax - axl)) * dt
+        self.iy += ki * (evy - arw * (ay - ayl)) * dt
+        # ---- attitude set-point from the thrust direction and the yaw reference
+        c = _cos(yaw)
+        s = _sin(yaw)
+        axh = c * axl + s * ayl
+        ayh = c * ayl - s * axl
+        pitch_d = _atan(-axh / G)
+        roll_d = _atan(ayh * _cos(pitch_d) / G)
+        yaw_d = ref.yaw
+        self.roll_d = roll_d
+        self.pitch_d = pitch_d
+        self.yaw_d = yaw_d
+        # ---- attitude P -> rate set-points (small angles: Euler-angle errors as body-rate demands)
+        m = self.rmax_r
+        ps = self.ka_r * (roll_d - roll)
+        ps = m if ps > m else (-m if ps < -m else ps)
+        m = self.rmax_p
+        qs = self.ka_p * (pitch_d - pitch)
+        qs = m if qs > m else (-m if qs < -m else qs)
+        m = self.rmax_y
+        rs = self.ka_y * _rem(yaw_d - yaw, TWO_PI) + ref.yaw_rate
+        rs = m if rs > m else (-m if rs < -m else rs)
+        # ---- rate PID (PX4 normalised torque), D on the measured rate
+        ald = self._al_d
+        dp = self._dp + ald * ((p - self._p0) * idt - self._dp)
+        dq = self._dq + ald * ((q - self._q0) * idt - self._dq)
+        dr = self._dr + ald * ((r - self._r0) * idt - self._dr)
+        self._dp = dp if (dp > TINY or dp < -TINY) else 0.0
+        self._dq = dq if (dq > TINY or dq < -TINY) else 0.0
+        self._dr = dr if (dr > TINY or dr < -TINY) else 0.0
+        self._p0 = p
+        self._q0 = q
+        self._r0 = r
+        ep = ps - p
+        eq = qs - q
+        er = rs - r
+        tn_r = self.rp_r * ep + self.ir - self.rd_r * self._dp
+        tn_p = self.rp_p * eq + self.ip - self.rd_p * self._dq
+        tn_y = self.rp_y * er + self.iyaw - self.rd_y * self._dr
+        if not self.mix_rp_cut:
+            f = ep / I_FACTOR_RATE
+            f = 1.0 - f * f
+            if f > 0.0:
+                v = self.ir + f * self.ri_r * ep * dt
+                m = self.ilim_r
+                self.ir = m if v > m else (-m if v < -m else v)
+            f = eq / I_FACTOR_RATE
+            f = 1.0 - f * f
+            if f > 0.0:
+                v = self.ip + f * self.ri_p * eq * dt
+                m = self.ilim_p
+                self.ip = m if v > m else (-m if v < -m else v)
+        if not self.mix_yaw_cut:
+            f = er / I_FACTOR_RATE
+            f = 1.0 - f * f
+            if f > 0.0:
+                v = self.iyaw + f * self.ri_y * er * dt
+                m = self.ilim_y
+                self.iyaw = m if v > m else (-m if v < -m else v)
+        w = self.wrench
+        w.thrust = u1
+        w.tx = tn_r * self.scale_r
+        w.ty = tn_p * self.scale_p
+        w.tz = tn_y * self.scale_y
+        self.u1 = u1
+        self.e_z = ref.z - z  # altitude error in the paper's z-up sense: (-z) - (-z_ref)
+        return w

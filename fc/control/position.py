@@ -1,0 +1,53 @@
+"""Horizontal position loop pieces shared by the ASMC and the PID baseline.
+
+Desired NED acceleration -> roll / pitch set-points (exact for ZYX Euler angles, thrust along -z
+body). With the horizontal acceleration rotated into the heading frame,
+``ax_h = cos(psi) ax + sin(psi) ay``, ``ay_h = -sin(psi) ax + cos(psi) ay``, and ``gz`` the
+commanded vertical specific force (g - az_ned; g in hover)::
+
+    ax_h = -(U1/m) sin(theta) cos(phi),  ay_h = (U1/m) sin(phi),  gz = (U1/m) cos(theta) cos(phi)
+    =>  pitch_d = atan(-ax_h / gz),   roll_d = atan(ay_h cos(pitch_d) / gz)
+
+(pitch up = nose up accelerates toward -x; roll right accelerates toward +y). The tilt limit
+MPC_TILTMAX_AIR is applied to the acceleration vector before the conversion: the total tilt
+satisfies ``tan(tilt) = |a_h| / gz``, so ``|a_h|`` is scaled down to ``gz tan(tilt_max)``,
+keeping its direction (vertical control has priority, as in PX4).
+"""
+from __future__ import annotations
+
+import math
+
+from fc.airframe import G
+from fc.params import ParamDef
+
+_atan = math.atan
+_cos = math.cos
+_sin = math.sin
+_sqrt = math.sqrt
+GZ_MIN = 0.3 * G  # specific force used for the tilt conversion never drops below this
+
+PARAMS = [
+    ParamDef("MPC_XY_P", 0.95, 0.0, 5.0, "1/s", "horizontal position gain: v_sp = v_ref + P (p_ref - p)"),
+    ParamDef("MPC_XY_VEL_P_ACC", 1.8, 0.0, 15.0, "1/s", "horizontal velocity gain: a_sp = a_ref + P (v_sp - v) + ..."),
+    ParamDef("MPC_TILTMAX_AIR", 35.0, 5.0, 70.0, "deg", "maximum tilt commanded in flight"),
+]
+
+
+def accel_to_attitude(ax: float, ay: float, gz: float, yaw: float, tan_tilt: float) -> tuple[float, float, bool]:
+    """(roll_d, pitch_d, tilt_limited) for a desired NED horizontal acceleration."""
+    if gz < GZ_MIN:
+        gz = GZ_MIN
+    lim = gz * tan_tilt
+    n2 = ax * ax + ay * ay
+    limited = n2 > lim * lim
+    if limited:
+        f = lim / _sqrt(n2)
+        ax *= f
+        ay *= f
+    c = _cos(yaw)
+    s = _sin(yaw)
+    axh = c * ax + s * ay
+    ayh = c * ay - s * ax
+    pitch = _atan(-axh / gz)
+    roll = _atan(ayh * _cos(pitch) / gz)
+    return roll, pitch, limited

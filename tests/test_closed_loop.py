@@ -1,0 +1,124 @@
+"""Closed-loop checks on the real plant, sensors, estimator and controller (in-process, no I/O).
+
+Judged by the simulator's ground truth, never by the fc's own estimate.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import metrics
+from fc.core import FlightCore
+from fc.airframe import Vehicle
+from fc.messages import Setpoint
+from fc.params import default_store
+from sim_bridge.inprocess import run
+from sim_bridge.scenario import load_scenario
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def mass_change():
+    sc = load_scenario(SCEN / "mass_change.toml")
+    return sc, run(sc, controller="asmc")
+
+
+def _at(trace, t):
+    return int(np.searchsorted(trace.fc["t"], t))
+
+
+def test_mass_change_estimate_within_2pct_after_each_change(mass_change):
+    sc, tr = mass_change
+    m_true, m_hat = tr.truth["mass"], tr.fc["m_hat"]
+    changes = [e.t for e in sc.events if e.mass is not None]
+    assert changes, "mass_change scenario has no mass event"
+    for t_change in changes:
+        i = _at(tr, t_change + 3.0)
+        j = _at(tr, t_change + 6.0)
+        rel = np.abs(m_hat[i:j] - m_true[i:j]) / m_true[i:j]
+        assert rel.max() < 0.02, f"m_hat off by {rel.max():.1%} 3-6 s after the change at {t_change} s"
+
+
+def test_mass_change_holds_altitude_by_ground_truth(mass_change):
+    _, tr = mass_change
+    alt = -tr.truth["z"]
+    i, j = _at(tr, 6.0), _at(tr, 9.9)
+    assert np.all(np.abs(alt[i:j] - 1.0) < 0.05), "not hovering at the 1 m setpoint before the change"
+    k = _at(tr, 10.0)
+    assert np.max(np.abs(alt[k:] - -tr.fc["z_d"][k:])) < 0.3, "lost altitude after the mass change"
+
+
+def test_noise_high_projection_keeps_mass_in_bounds():
+    sc = load_scenario(SCEN / "noise_high.toml")
+    store = default_store()
+    tr = run(sc, controller="asmc")
+    lo, hi = store.get("ASMC_M_MIN"), store.get("ASMC_M_MAX")
+    m_hat = tr.fc["m_hat"]
+    assert np.all(np.isfinite(m_hat))
+    assert m_hat.min() >= lo - 1e-9 and m_hat.max() <= hi + 1e-9
+    alt = -tr.truth["z"]
+    steady = tr.fc["t"] > 6.0
+    assert np.sqrt(np.mean((alt[steady] - -tr.fc["z_d"][steady]) ** 2)) < 0.15
+
+
+def test_paper_tracking_follows_attitude_and_altitude():
+    sc = load_scenario(SCEN / "paper_tracking.toml")
+    tr = run(sc, controller="asmc")
+    mass_ev, force_ev, sp_t = metrics.scenario_events(sc)
+    m = metrics.compute(tr.fc, tr.truth, mass_ev, force_ev, sp_t)
+    assert m["alt_rmse_m"] is not None and m["alt_rmse_m"] < 0.10, m
+    assert m["att_rmse_deg"] is not None and m["att_rmse_deg"] < 3.0, m
+    # the 30 % low initial guess is corrected
+    assert abs(tr.fc["m_hat"][-1] - tr.truth["mass"][-1]) / tr.truth["mass"][-1] < 0.03
+    # it really moved: roll and pitch references were exercised
+    assert np.max(np.abs(tr.fc["pitch_d"])) > math.radians(2)
+    assert np.max(np.abs(tr.fc["roll_d"])) > math.radians(2)
+
+
+def test_pid_baseline_hovers():
+    sc = load_scenario(SCEN / "mass_change.toml")
+    tr = run(sc, controller="pid", duration_s=9.0)
+    alt = -tr.truth["z"]
+    i = _at(tr, 6.0)
+    assert np.all(np.abs(alt[i:] - 1.0) < 0.15)
+
+
+def test_quad_x_airframe_flies_same_loop():
+    import dataclasses
+    sc = load_scenario(SCEN / "mass_change.toml")
+    sc = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, geometry="x"))
+    tr = run(sc, controller="asmc", duration_s=9.0)
+    alt = -tr.truth["z"]
+    i = _at(tr, 6.0)
+    assert np.all(np.abs(alt[i:] - 1.0) < 0.05)
+    assert np.max(np.abs(tr.truth["roll"][i:])) < math.radians(3)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e30])
+def test_nonfinite_or_absurd_sensor_values_never_reach_the_motors(bad):
+    """Poison one field of the sample at a time while flying: motors stay finite and in 0..1."""
+    sc = load_scenario(SCEN / "mass_change.toml")
+    from sim_bridge.world import World
+
+    world = World(sc)
+    core = FlightCore(Vehicle(), default_store())
+    sample = world.first_sample()
+    fields = ("ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz", "abs_pressure_hpa", "pressure_alt_m")
+    sp = Setpoint(idle=True)
+    for k in range(3000):
+        if k == 500:
+            sp = Setpoint(x=0.0, y=0.0, z=-1.0)
+        if k >= 2000 and k % 7 == 0:
+            setattr(sample, fields[(k // 7) % len(fields)], bad)
+        est = core.estimate(sample)
+        gps = world.gps_due()
+        if gps is not None:
+            core.update_gps(gps)
+        cmd = core.control(sp, armed=est.converged or k > 400)
+        assert all(math.isfinite(u) and 0.0 <= u <= 1.0 for u in cmd.u), (k, cmd.u)
+        sample = world.step(cmd.u, 0.0)
+    assert abs(-world.truth.z - 1.0) < 0.2, "the vehicle did not keep flying through poisoned samples"
