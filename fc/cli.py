@@ -1,0 +1,144 @@
+"""`fc --sitl`: run the flight controller against a PX4-protocol simulator (see fc/daemon.py).
+
+Exit status: 0 after SIGINT / SIGTERM; 2 for a bad argument, airframe file or parameter (one
+line on stderr); 1 when a socket cannot be opened.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+PROG = "fc"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (SPEC: one clear line on stderr, exit 2)."""
+
+    def error(self, message: str):  # noqa: D401
+        print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or not 10.0 <= v <= 5000.0:
+        raise argparse.ArgumentTypeError(f"must be 10..5000 Hz, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog=PROG,
+        description="Adaptive sliding-mode quadrotor flight controller (MAVLink autopilot, PX4 SITL "
+                    "conventions). With --sitl it talks PX4's simulator MAVLink API to a simulator "
+                    "(sim-bridge, or any PX4-protocol simulator) and serves ground stations over UDP.",
+        epilog="Example: `sim-bridge --speed 0 &` then `fc --sitl --gcs udp:127.0.0.1:14550`.",
+    )
+    p.add_argument("--sitl", action="store_true", help="software-in-the-loop mode (required: the only mode)")
+    p.add_argument("--sim", default="udp:127.0.0.1:4560", metavar="udp:HOST:PORT|tcp:HOST:PORT",
+                   help="simulator HIL endpoint (default udp:127.0.0.1:4560; tcp: connects to a listening simulator)")
+    p.add_argument("--gcs", action="append", metavar="udp:HOST:PORT",
+                   help="ground-station endpoint to send to (repeatable; default udp:127.0.0.1:14550); "
+                        "every peer that talks to the fc on that socket is answered")
+    p.add_argument("--airframe", metavar="FILE.toml", help="vehicle model the controller believes "
+                   "([vehicle] table; default Table I, geometry plus)")
+    p.add_argument("--realtime", action="store_true",
+                   help="run on a fixed-rate wall-clock timer instead of lockstep (with sim-bridge --realtime)")
+    p.add_argument("--rate", type=_rate, default=500.0, metavar="HZ",
+                   help="control rate of the --realtime timer (default 500; lockstep runs one step per sample)")
+    p.add_argument("--log-dir", metavar="DIR", help="write ULog flight logs here")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start (repeatable), e.g. --param MIS_TAKEOFF_ALT=3")
+    p.add_argument("--stats-file", metavar="FILE.json", help="write loop statistics (steps/s, latency p50/p99, "
+                   "realtime lateness / missed steps) here at exit")
+    p.add_argument("--status-interval", type=float, default=10.0, metavar="S",
+                   help="status line every S s of wall time (default 10; 0 = never)")
+    p.add_argument("--quiet", action="store_true", help="no status lines (warnings and errors only)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C before the loop's own handler is installed (imports)
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def fail(msg: str, code: int = 2) -> int:
+        print(f"{PROG}: error: {msg}", file=sys.stderr, flush=True)
+        return code
+
+    if not args.sitl:
+        return fail("only SITL is supported: run `fc --sitl` (see --help)")
+
+    from fc.airframe import ConfigError, Vehicle, load_airframe
+    from fc.links import hil
+
+    try:
+        sim = hil.parse_endpoint(args.sim)
+    except ValueError as exc:
+        return fail(f"--sim {exc}")
+    gcs = []
+    for text in args.gcs or ["udp:127.0.0.1:14550"]:
+        try:
+            gcs.append(hil.parse_endpoint(text, protos=("udp",)))
+        except ValueError as exc:
+            return fail(f"--gcs {exc}")
+
+    try:
+        vehicle = load_airframe(args.airframe) if args.airframe else Vehicle()
+    except ConfigError as exc:
+        return fail(str(exc))
+
+    from fc.params import ParamError, default_store
+
+    store = default_store()
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            return fail(f"--param {item!r}: expected NAME=VALUE")
+        if name not in store:
+            return fail(f"--param {name}: unknown parameter")
+        try:
+            v = float(value)
+        except ValueError:
+            return fail(f"--param {name}: not a number: {value!r}")
+        try:
+            store.set(name, v)
+        except ParamError as exc:
+            return fail(f"--param {exc}")
+
+    if args.log_dir:
+        import os
+
+        try:
+            os.makedirs(args.log_dir, exist_ok=True)
+        except OSError as exc:
+            return fail(f"--log-dir {args.log_dir}: {exc.strerror}")
+
+    from fc.daemon import Daemon, DaemonConfig
+
+    cfg = DaemonConfig(sim=sim, gcs=gcs, realtime=args.realtime, rate_hz=args.rate, log_dir=args.log_dir,
+                       stats_file=args.stats_file,
+                       status_every_s=args.status_interval if args.status_interval > 0 else math.inf,
+                       quiet=args.quiet)
+    try:
+        daemon = Daemon(vehicle, store, cfg)
+    except hil.LinkError as exc:
+        return fail(str(exc), 1)
+    except OSError as exc:  # e.g. a ground-station port that cannot be bound
+        return fail(f"cannot open sockets: {exc.strerror or exc}", 1)
+    return daemon.run()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,501 @@
+"""`fc --sitl`: the flight-controller daemon. ONE non-blocking event loop over the HIL socket, the
+ground-station socket(s) and a signal wake-up socket (``select``); nothing in it ever blocks on a
+ground station.
+
+Lockstep (default), PX4's SimulatorMavlink contract::
+
+    HIL_SENSOR(time_usec) -> core.estimate -> commander.update -> core.control
+                          -> exactly one HIL_ACTUATOR_CONTROLS(time_usec, flags=1)   (sent at once)
+                          -> flight log record, gcs.tick(time_usec)                  (after the reply)
+    HIL_GPS               -> core.update_gps
+    HIL_STATE_QUATERNION  -> ignored (ground truth: never used for control)
+
+The fc's clock is the simulator's ``time_usec`` (SPEC 'Clock'): every time the fc sends anywhere
+is simulated time. A HIL_SENSOR repeating the last ``time_usec`` (the simulator resending after a
+lost reply) gets the same reply again without a second control step; an older one is ignored.
+
+``--realtime``: a fixed-rate timer (``select`` until shortly before the deadline, then a short
+spin) runs one control step per tick on the newest sample received; ticks without a new sample
+are counted and skipped (dt always comes from ``time_usec``), late ticks are measured
+(lateness = start of the step minus its deadline) and whole missed periods counted.
+
+Robustness: HIL input is accepted only from the simulator's address; an exception while handling
+one packet is caught, counted, and logged once per kind (and a sample that raised still gets its
+one reply: the previous motor command). SIGINT / SIGTERM: zero motors are sent, sockets closed,
+logs flushed, statistics printed (and written to ``--stats-file``).
+
+Latency (``perf_counter_ns``, ring buffer of the last 16384 steps, p50 / p99 printed at exit):
+``latency_us`` = sensor datagram received -> reply complete and handed to ``sendto``;
+``latency_incl_sendto_us`` = ... -> ``sendto`` returned. The two differ by more than the syscall:
+on loopback the kernel wakes the simulator inside ``sendto`` and often runs it on this CPU at once
+(wake-up preemption), so the second one includes some of the simulator's own step.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import sys
+import time
+import traceback
+from array import array
+from dataclasses import dataclass, field
+
+from fc.links import hil
+from fc.messages import ActuatorCommand, GpsSample, SensorSample
+
+_SENSOR = hil.MSG_HIL_SENSOR
+_GPS = hil.MSG_HIL_GPS
+_TRUTH = hil.MSG_HIL_STATE_QUATERNION
+_HB = hil.MSG_HEARTBEAT
+
+RING = 1 << 14  # latency / lateness samples kept (the most recent)
+SPIN_S = 0.0003  # realtime: busy-wait this tail before each deadline (select wakes up late)
+
+
+@dataclass
+class DaemonConfig:
+    sim: hil.Endpoint = field(default_factory=lambda: hil.parse_endpoint(hil.DEFAULT_SIM_ENDPOINT))
+    gcs: list = field(default_factory=list)  # list of hil.Endpoint (udp)
+    realtime: bool = False
+    rate_hz: float = 500.0
+    log_dir: str | None = None
+    stats_file: str | None = None
+    status_every_s: float = 10.0
+    wait_msg_every_s: float = 3.0
+    sim_silent_s: float = 3.0
+    quiet: bool = False
+
+
+class Ring:
+    """Fixed-size ring of int64 samples with percentiles."""
+
+    def __init__(self, n: int = RING):
+        self.a = array("q", bytes(8 * n))
+        self.n = n
+        self.i = 0
+        self.count = 0
+
+    def add(self, v: int) -> None:
+        self.a[self.i] = v
+        self.i = (self.i + 1) % self.n
+        self.count += 1
+
+    def values(self) -> list[int]:
+        k = min(self.count, self.n)
+        return sorted(self.a[:k]) if self.count <= self.n else sorted(self.a)
+
+    def summary_us(self) -> dict:
+        v = self.values()
+        if not v:
+            return {"n": 0, "p50": None, "p99": None, "max": None, "mean": None}
+
+        def pct(p: float) -> float:
+            return v[min(len(v) - 1, int(round(p * (len(v) - 1))))] / 1000.0
+
+        return {"n": self.count, "p50": round(pct(0.50), 1), "p99": round(pct(0.99), 1),
+                "max": round(v[-1] / 1000.0, 1), "mean": round(sum(v) / len(v) / 1000.0, 1)}
+
+
+class Daemon:
+    """The fc process. Build with a vehicle model, a parameter store and a config; ``run()``."""
+
+    def __init__(self, vehicle, store, cfg: DaemonConfig, out=None, err=None):
+        from fc.commander import Commander
+        from fc.core import FlightCore
+        from fc.links.gcs import GcsServer
+
+        self.cfg = cfg
+        self.out = out or sys.stdout
+        self.err = err or sys.stderr
+        self.vehicle = vehicle
+        self.store = store
+        self.core = FlightCore(vehicle, store)
+        self.commander = Commander(store, self.core)
+        self.lockstep = not cfg.realtime
+        self.link: hil.HilLink | None = None
+        self.gcs = None
+        self.logger = None
+        self.stop = None
+        try:
+            self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core)
+            self.link = hil.open_fc_link(cfg.sim)
+        except BaseException:
+            self._close_io()
+            raise
+        if cfg.log_dir:
+            from fc.flightlog import FlightLogger
+
+            self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(),
+                                       info={"sim": str(cfg.sim), "mode": "lockstep" if self.lockstep else "realtime"})
+            self._hook_log()
+        self._sample = SensorSample()
+        self._gps = GpsSample()
+        self._fallback = ActuatorCommand()
+        # clock and step state
+        self.now_us = 0
+        self.last_t = -1
+        self._last_reply = b""
+        self._new_sample = False  # realtime: a sample arrived since the last step
+        self._sample_rx_ns = 0
+        # counters
+        self.steps = 0
+        self.duplicates = 0
+        self.stale = 0
+        self.gps_count = 0
+        self.truth_ignored = 0
+        self.sim_heartbeats = 0
+        self.faults: dict[str, int] = {}
+        self.latency = Ring()  # sensor datagram received -> reply handed to sendto
+        self.latency_send = Ring()  # ... -> sendto returned (includes the peer preempting us on wake-up)
+        self.lateness = Ring()
+        self.ticks = 0
+        self.missed = 0
+        self.no_sample_ticks = 0
+        self._t_first_ns = 0
+        self._t_last_ns = 0
+        self._last_sensor_wall = 0.0
+        self._warned_stale = False
+
+    def _hook_log(self) -> None:
+        """Flight-log events: every STATUSTEXT the GCS link sends (commander events) and every
+        parameter change, stamped with simulated time."""
+        logger, gcs = self.logger, self.gcs
+        send_text = gcs.statustext
+
+        def statustext(severity: int, text: str) -> None:
+            try:
+                logger.log_event(self.now_us, text, severity)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("flight log event", exc)
+            send_text(severity, text)
+
+        gcs.statustext = statustext
+
+        def on_param(name: str, value: float) -> None:
+            try:
+                logger.log_param(self.now_us, name, value)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("flight log param", exc)
+
+        self.store.subscribe(on_param)
+
+    # -- output ----------------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        if not self.cfg.quiet:
+            print(f"fc: {text}", file=self.out, flush=True)
+
+    def warn(self, text: str) -> None:
+        print(f"fc: warning: {text}", file=self.err, flush=True)
+
+    def _fault(self, where: str, exc: BaseException) -> None:
+        key = f"{where}: {type(exc).__name__}"
+        n = self.faults.get(key, 0) + 1
+        self.faults[key] = n
+        if n == 1:
+            tb = traceback.extract_tb(exc.__traceback__)
+            at = f" at {os.path.basename(tb[-1].filename)}:{tb[-1].lineno}" if tb else ""
+            print(f"fc: error handling {where}: {type(exc).__name__}: {exc}{at} "
+                  "(caught and counted; further ones of this kind are not printed)", file=self.err, flush=True)
+
+    # -- the sensor step -------------------------------------------------------------------------
+    def _step(self, sample: SensorSample, t_rx_ns: int) -> None:
+        """estimate -> commander -> control -> one HIL_ACTUATOR_CONTROLS; then log and GCS."""
+        core, commander, link = self.core, self.commander, self.link
+        t = sample.time_us
+        try:
+            est = core.estimate(sample)
+            sp = commander.update(t, est)
+            cmd = core.control(sp, commander.armed)
+            cmd.gripper = commander.gripper  # HIL channel 8 (the simulator latches it)
+            msg = hil.cmd_to_msg(cmd, self.lockstep)
+            fb = self._fallback
+            fb.armed = cmd.armed
+            fb.u[:] = cmd.u
+        except Exception as exc:  # never die on input: answer with the previous motor command
+            self._fault("sensor step", exc)
+            fb = self._fallback
+            fb.time_us = t
+            fb.gripper = 0.0
+            msg = hil.cmd_to_msg(fb, self.lockstep)
+        buf = link.pack(msg)
+        t_send = time.perf_counter_ns()  # the reply is complete and handed to the kernel now
+        link.send_bytes(buf)
+        t_sent = time.perf_counter_ns()
+        self.latency.add(t_send - t_rx_ns)
+        self.latency_send.add(t_sent - t_rx_ns)
+        self._last_reply = buf
+        self.last_t = t
+        self.now_us = t
+        self.steps += 1
+        if not self._t_first_ns:
+            self._t_first_ns = t_sent
+        self._t_last_ns = t_sent
+        # after the reply: nothing below delays the simulator
+        if self.logger is not None:
+            try:
+                self.logger.log_step(core, getattr(commander, "custom_mode", 0), commander.armed, t)
+            except Exception as exc:
+                self._fault("flight log", exc)
+        try:
+            self.gcs.tick(t)
+        except Exception as exc:
+            self._fault("gcs tick", exc)
+
+    def _on_sensor(self, t_rx: int, m) -> None:
+        t = m.time_usec
+        if t <= self.last_t:
+            if t == self.last_t and self.lockstep and self._last_reply:
+                self.link.send_bytes(self._last_reply)  # the simulator resent: same answer, no new step
+                self.duplicates += 1
+            else:
+                self.stale += 1
+                if not self._warned_stale:
+                    self._warned_stale = True
+                    self.warn(f"HIL_SENSOR time_usec {t} is older than the last one ({self.last_t}); "
+                              "ignored (time only increases; restart the fc with a new simulation)")
+            return
+        if self.last_t < 0:
+            self.say(f"simulator connected: first HIL_SENSOR at time_usec {t} "
+                     f"({'lockstep' if self.lockstep else f'real time, {self.cfg.rate_hz:g} Hz timer'})")
+        self._last_sensor_wall = time.monotonic()
+        hil.msg_to_sensor(m, self._sample)
+        if self.lockstep:
+            self._step(self._sample, t_rx)
+        else:
+            self.last_t = t
+            self._new_sample = True
+            self._sample_rx_ns = t_rx
+
+    def _on_hil(self) -> None:
+        for t_rx, m in self.link.recv():
+            mid = -1
+            try:
+                mid = m.get_msgId()
+                if mid == _SENSOR:
+                    self._on_sensor(t_rx, m)
+                elif mid == _GPS:
+                    self.core.update_gps(hil.msg_to_gps(m, self._gps))
+                    self.gps_count += 1
+                elif mid == _TRUTH:
+                    self.truth_ignored += 1
+                elif mid == _HB:
+                    self.sim_heartbeats += 1
+            except Exception as exc:
+                self._fault(f"HIL message {mid}", exc)
+
+    # -- heartbeat to the simulator ----------------------------------------------------------------
+    def _heartbeat(self) -> None:
+        try:
+            self.link.send(hil.heartbeat_msg(bool(self.commander.armed)))
+        except Exception as exc:
+            self._fault("heartbeat", exc)
+
+    # -- loop --------------------------------------------------------------------------------------
+    def _rlist(self) -> list:
+        fds = []
+        fd = self.link.fileno()
+        if fd >= 0:
+            fds.append(fd)
+        g = self.gcs.fileno()
+        if isinstance(g, int):
+            if g >= 0:
+                fds.append(g)
+        else:
+            fds.extend(x for x in g if x >= 0)
+        fds.append(self.stop.fileno())
+        return fds
+
+    def _io(self, timeout: float) -> None:
+        """One select over every socket, then handle what is readable (HIL first)."""
+        link = self.link
+        link_fd = link.fileno()
+        try:
+            r, _, _ = select.select(self._rlist(), [], [], timeout if timeout > 0 else 0)
+        except (InterruptedError, ValueError, OSError):
+            r = ()
+        if link_fd >= 0 and link_fd in r:
+            self._on_hil()
+        others = [x for x in r if x != link_fd]
+        if others:
+            if self.stop.fileno() in others:
+                self.stop.drain()
+            if len(others) > 1 or self.stop.fileno() not in others:
+                try:
+                    self.gcs.poll(self.now_us)
+                except Exception as exc:
+                    self._fault("gcs poll", exc)
+
+    def _housekeeping(self, now: float) -> float:
+        """Heartbeat (1 Hz wall), link service, waiting / silence messages. Returns the next due time."""
+        link = self.link
+        link.service()
+        for e in link.pop_events():
+            self.say(e)
+            if "connected" in e and "closed" not in e:
+                self._heartbeat()
+                self._next_hb = now + 1.0
+        if now >= self._next_hb:
+            self._heartbeat()
+            self._next_hb = now + 1.0
+        if now >= self._next_wait_msg:
+            self._next_wait_msg = now + self.cfg.wait_msg_every_s
+            if self.last_t < 0:
+                how = "no HIL_SENSOR yet" if link.connected else "connecting"
+                self.say(f"waiting for simulator at {self.cfg.sim} ({how})")
+            elif now - self._last_sensor_wall > self.cfg.sim_silent_s:
+                self.say(f"simulator at {self.cfg.sim} silent for {now - self._last_sensor_wall:.0f} s "
+                         f"(last time_usec {self.last_t})")
+        if now >= self._next_status:
+            self._next_status = now + self.cfg.status_every_s
+            if self.steps:
+                self._status_line()
+        return min(self._next_hb, self._next_wait_msg, self._next_status)
+
+    def _status_line(self) -> None:
+        lat = self.latency.summary_us()
+        mh = getattr(self.core, "mass_hat", math.nan)
+        self.say(f"t={self.now_us * 1e-6:8.2f} s  armed={int(bool(self.commander.armed))}  "
+                 f"steps={self.steps}  m_hat={mh:.3f} kg  latency p50={lat['p50']} us p99={lat['p99']} us")
+
+    def run(self) -> int:
+        self.stop = hil.StopFlag()
+        now = time.monotonic()
+        self._next_hb = now + 1.0
+        self._next_wait_msg = now + self.cfg.wait_msg_every_s
+        self._next_status = now + self.cfg.status_every_s
+        gcs_txt = ", ".join(str(e) for e in self.cfg.gcs) or "none"
+        self.say(f"SITL {'lockstep' if self.lockstep else 'real time'}; simulator {self.cfg.sim}; "
+                 f"ground stations {gcs_txt}")
+        self._heartbeat()  # PX4: a HEARTBEAT first, so the simulator starts sending
+        self._wall0_ns = time.perf_counter_ns()
+        try:
+            if self.lockstep:
+                self._loop_lockstep()
+            else:
+                self._loop_realtime()
+        finally:
+            self.shutdown()
+        return 0
+
+    def _loop_lockstep(self) -> None:
+        stop = self.stop
+        while not stop.set:
+            now = time.monotonic()
+            due = self._housekeeping(now)
+            self._io(min(due - now, 0.5))
+
+    def _loop_realtime(self) -> None:
+        stop = self.stop
+        period_ns = int(round(1e9 / self.cfg.rate_hz))
+        pc = time.perf_counter_ns
+        deadline = pc() + period_ns
+        spin_ns = int(SPIN_S * 1e9)
+        while not stop.set:
+            now_ns = pc()
+            rem = deadline - now_ns
+            if rem > spin_ns:
+                now = time.monotonic()
+                due = self._housekeeping(now)
+                self._io(min((rem - spin_ns) * 1e-9, due - now, 0.5))
+                continue
+            while pc() < deadline:  # short spin tail
+                pass
+            start = pc()
+            # the timer counts once the simulator is there (and while it is)
+            live = self.last_t >= 0 and time.monotonic() - self._last_sensor_wall < self.cfg.sim_silent_s
+            if live:
+                self.ticks += 1
+                self.lateness.add(start - deadline)
+                self._on_hil()  # anything that arrived during the spin
+                if self._new_sample:
+                    self._new_sample = False
+                    self._step(self._sample, self._sample_rx_ns)
+                else:
+                    self.no_sample_ticks += 1
+            deadline += period_ns
+            late = pc() - deadline
+            if late > 0:  # whole periods lost: skip them (counted), do not burst
+                k = late // period_ns + 1
+                if live:
+                    self.missed += k
+                deadline += k * period_ns
+
+    # -- shutdown ----------------------------------------------------------------------------------
+    def _close_io(self) -> None:
+        if self.gcs is not None:
+            try:
+                self.gcs.close()
+            except Exception:  # noqa: BLE001
+                pass
+        if self.link is not None:
+            self.link.close()
+
+    def shutdown(self) -> None:
+        """Zero motors to the simulator, close sockets, flush logs, print / write statistics."""
+        if self.link is not None:
+            zero = ActuatorCommand(time_us=max(self.last_t, 0), armed=False)
+            try:
+                self.link.send(hil.cmd_to_msg(zero, self.lockstep))
+            except Exception:  # noqa: BLE001
+                pass
+        self._close_io()
+        if self.logger is not None:
+            try:
+                self.logger.stop()
+            except Exception as exc:  # noqa: BLE001
+                self._fault("flight log close", exc)
+        if self.stop is not None:
+            self.stop.close()
+        st = self.stats()
+        lat = st["latency_us"]
+        line = (f"exit: {st['steps']} steps, {st['steps_per_s']:.0f} steps/s, sim time {st['sim_time_s']:.3f} s, "
+                f"latency p50 {lat['p50']} us p99 {lat['p99']} us "
+                f"(to sendto returned: p50 {st['latency_incl_sendto_us']['p50']} us p99 {st['latency_incl_sendto_us']['p99']} us)")
+        if not self.lockstep:
+            rt = st["realtime"]
+            line += (f", lateness p50 {rt['lateness_us']['p50']} us p99 {rt['lateness_us']['p99']} us, "
+                     f"missed {rt['missed']} ({rt['missed_pct']:.2f} %), ticks without a new sample "
+                     f"{rt['no_sample_ticks']}")
+        if self.faults:
+            line += f", faults {sum(self.faults.values())}"
+        self.say(line)
+        if self.cfg.stats_file:
+            try:
+                with open(self.cfg.stats_file, "w") as f:
+                    json.dump(st, f, indent=1)
+            except OSError as exc:
+                self.warn(f"--stats-file {self.cfg.stats_file}: {exc.strerror}")
+
+    def stats(self) -> dict:
+        span = (self._t_last_ns - self._t_first_ns) * 1e-9
+        link = self.link
+        d = {
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "steps": self.steps,
+            "sim_time_s": max(self.last_t, 0) * 1e-6,
+            "wall_s": round(span, 3),
+            "steps_per_s": (self.steps - 1) / span if span > 0 and self.steps > 1 else 0.0,
+            "latency_us": self.latency.summary_us(),
+            "latency_incl_sendto_us": self.latency_send.summary_us(),
+            "duplicates": self.duplicates,
+            "stale": self.stale,
+            "gps": self.gps_count,
+            "truth_ignored": self.truth_ignored,
+            "faults": dict(self.faults),
+            "hil": {"rx": link.rx_packets if link else 0, "bad": link.bad if link else 0,
+                    "foreign": link.rx_foreign if link else 0, "tx": link.tx_packets if link else 0,
+                    "tx_errors": link.tx_errors if link else 0},
+        }
+        if not self.lockstep:
+            total = self.ticks + self.missed
+            d["realtime"] = {
+                "rate_hz": self.cfg.rate_hz,
+                "ticks": self.ticks,
+                "missed": self.missed,
+                "missed_pct": 100.0 * self.missed / total if total else 0.0,
+                "no_sample_ticks": self.no_sample_ticks,
+                "lateness_us": self.lateness.summary_us(),
+            }
+        return d

@@ -1,0 +1,359 @@
+"""The simulator's HIL endpoint: serves a ``World`` to an fc over MAVLink, as jMAVSim / Gazebo do.
+
+Three ways to run (SPEC "Lockstep"):
+
+* **lockstep** (default): send the sample of step k, wait for the HIL_ACTUATOR_CONTROLS whose
+  ``time_usec`` echoes it, then integrate step k+1 with those controls. Replies with any other
+  ``time_usec`` are stale (counted, ignored); without a reply for ``reply_timeout_s`` of wall time
+  the same sample is sent again (a warning says so) and the wait goes on: nothing is integrated
+  without the fc's answer. ``speed`` 0 runs as fast as the two processes go, ``speed`` N paces
+  the simulated clock to N x the wall clock.
+* **realtime**: free-run on the wall clock, one physics step every 1/rate_hz s, with the last
+  controls received (the fc then runs its own fixed-rate timer).
+
+Per step the simulator sends, in this order: HIL_GPS when the world has a fix due (10 Hz by
+default), HIL_SENSOR (every step; the fc's step trigger, so everything of step k is in before
+it), and HIL_STATE_QUATERNION (ground truth) at ``truth_rate_hz`` of simulated time (50 Hz by
+default; an fc may change it with SET_MESSAGE_INTERVAL 115 as PX4 does).
+
+The bridge starts after the fc's first HEARTBEAT (printing a waiting line every few seconds) and
+then talks only to that fc. Ground truth goes to ``--log FILE.csv`` (SPEC header, one row per
+step, buffered) and a status line is printed every ``status_every_s`` of wall time.
+"""
+from __future__ import annotations
+
+import math
+import select
+import sys
+import time
+from dataclasses import dataclass
+
+from fc.links import hil
+from fc.messages import ActuatorCommand
+
+SPEC_TRUTH_HEADER = ("t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
+                     "mass", "w1", "w2", "w3", "w4")
+
+_ACT = hil.MSG_HIL_ACTUATOR_CONTROLS
+_HB = hil.MSG_HEARTBEAT
+_CMD_LONG = hil.mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+
+
+@dataclass
+class BridgeConfig:
+    duration_s: float | None = None  # None / 0 / inf: until stopped
+    speed: float = 1.0  # lockstep pacing: 0 = as fast as possible, N = N x real time
+    realtime: bool = False
+    log_path: str | None = None
+    truth_rate_hz: float = 50.0
+    status_every_s: float = 5.0
+    reply_timeout_s: float = 1.0
+    wait_msg_every_s: float = 3.0
+    quiet: bool = False
+
+
+class TruthLog:
+    """Ground-truth CSV, one row per step, written in blocks (no I/O on most steps)."""
+
+    def __init__(self, path: str, header=SPEC_TRUTH_HEADER, block_rows: int = 2000):
+        if isinstance(header, str):
+            header = header.split(",")
+        self.f = open(path, "w", buffering=1 << 20)  # noqa: SIM115 - closed in close()
+        self.f.write(",".join(header) + "\n")
+        self._fmt = ",".join(["%.9g"] * len(header)) + "\n"
+        self._rows: list[str] = []
+        self._block = block_rows
+        self.rows = 0
+
+    def add(self, row) -> None:
+        self._rows.append(self._fmt % tuple(row))
+        self.rows += 1
+        if len(self._rows) >= self._block:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rows:
+            self.f.write("".join(self._rows))
+            self._rows.clear()
+        self.f.flush()
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self.f.close()
+
+
+class Bridge:
+    """One World served over one HIL link. ``run()`` returns the process exit status."""
+
+    def __init__(self, world, link: hil.HilLink, cfg: BridgeConfig, stop=None, origin=hil.DEFAULT_ORIGIN,
+                 out=None, err=None):
+        self.world = world
+        self.link = link
+        self.cfg = cfg
+        self.stop = stop  # object with .set (hil.StopFlag) and optionally .fileno()
+        self.origin = origin
+        self.out = out or sys.stdout
+        self.err = err or sys.stderr
+        self.rate_hz = float(getattr(world, "rate_hz", 0) or 0) or 500.0
+        self.dt_us = int(round(1e6 / self.rate_hz))
+        d = cfg.duration_s
+        self.end_us = int(round(d * 1e6)) if d and math.isfinite(d) and d > 0 else None
+        self.truth_period_us = int(round(1e6 / cfg.truth_rate_hz)) if cfg.truth_rate_hz > 0 else 0
+        self._next_truth_us = 0
+        self.log = TruthLog(cfg.log_path, getattr(world, "TRUTH_HEADER", None) or SPEC_TRUTH_HEADER) \
+            if cfg.log_path else None
+        self.cmd = ActuatorCommand()
+        # counters
+        self.steps = 0
+        self.stale = 0
+        self.resends = 0
+        self.gps_sent = 0
+        self.truth_sent = 0
+        self.behind = 0  # realtime / paced: times the wall clock ran ahead and we resynchronised
+        self._t_start = 0.0
+        self._status_t = 0.0
+        self._status_sim_us = 0
+        self._sensor_buf = b""
+        self._sensor_time_us = -1
+
+    # -- output ----------------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        if not self.cfg.quiet:
+            print(f"sim-bridge: {text}", file=self.out, flush=True)
+
+    def warn(self, text: str) -> None:
+        print(f"sim-bridge: warning: {text}", file=self.err, flush=True)
+
+    def _events(self) -> None:
+        for e in self.link.pop_events():
+            self.say(e)
+
+    def _stopped(self) -> bool:
+        return self.stop is not None and self.stop.set
+
+    # -- sending one step ----------------------------------------------------------------------
+    def _emit(self, sample) -> None:
+        """Send step k: HIL_GPS (if due), HIL_SENSOR, HIL_STATE_QUATERNION (if due); log truth."""
+        world, link = self.world, self.link
+        gps = world.gps_due()
+        if gps is not None:
+            link.send(hil.gps_to_msg(gps))
+            self.gps_sent += 1
+        buf = link.pack(hil.sensor_to_msg(sample))
+        self._sensor_buf = buf
+        self._sensor_time_us = sample.time_us
+        link.send_bytes(buf)
+        t_us = sample.time_us
+        if self.truth_period_us and t_us >= self._next_truth_us:
+            link.send(hil.truth_to_msg(t_us, world.truth, self.origin, (sample.ax, sample.ay, sample.az)))
+            self.truth_sent += 1
+            self._next_truth_us = t_us - (t_us % self.truth_period_us) + self.truth_period_us
+        if self.log is not None:
+            self.log.add(world.truth_row())
+
+    def _handle_other(self, m) -> None:
+        """Messages other than actuator controls: SET_MESSAGE_INTERVAL for ground truth."""
+        if m.get_msgId() == _CMD_LONG and m.command == hil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL \
+                and int(m.param1) == hil.MSG_HIL_STATE_QUATERNION:
+            iv = m.param2
+            if iv < 0:
+                self.truth_period_us = 0
+            elif iv > 0:
+                self.truth_period_us = max(self.dt_us, int(iv))
+            self.say(f"ground truth (HIL_STATE_QUATERNION) every {self.truth_period_us} us on request")
+
+    # -- waiting for the fc --------------------------------------------------------------------
+    def _fds(self) -> list:
+        fds = []
+        fd = self.link.fileno()
+        if fd >= 0:
+            fds.append(fd)
+        lfd = getattr(self.link, "listen_fileno", None)
+        if lfd is not None:
+            lfd = lfd()
+            if lfd >= 0 and self.link.conn is None:
+                fds.append(lfd)
+        if self.stop is not None and hasattr(self.stop, "fileno"):
+            fds.append(self.stop.fileno())
+        return fds
+
+    def _select(self, timeout: float) -> None:
+        try:
+            r, _, _ = select.select(self._fds(), [], [], max(0.0, timeout))
+        except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
+            return
+        if self.stop is not None and hasattr(self.stop, "fileno") and self.stop.fileno() in r:
+            self.stop.drain()
+
+    def wait_for_fc(self) -> bool:
+        """Block until the fc's first HEARTBEAT (UDP) or connection (TCP). False if stopped."""
+        link = self.link
+        self.say(f"listening on {link.endpoint}; waiting for the fc's HEARTBEAT")
+        next_msg = time.monotonic() + self.cfg.wait_msg_every_s
+        while not self._stopped():
+            link.service()
+            for _t, m in link.recv():
+                if m.get_msgId() == _HB:
+                    link.peer_sysid = m.get_srcSystem()
+            self._events()
+            if link.peer is not None:  # UDP: the first HEARTBEAT; TCP: the fc's connection
+                return True
+            now = time.monotonic()
+            if now >= next_msg:
+                self.say(f"waiting for the fc on {link.endpoint} ...")
+                next_msg = now + self.cfg.wait_msg_every_s
+            self._select(min(0.5, next_msg - now))
+        return False
+
+    def _wait_reply(self, want_us: int):
+        """Lockstep: the HIL_ACTUATOR_CONTROLS echoing ``want_us`` -> ActuatorCommand, or None if
+        stopped. Resends the sample after ``reply_timeout_s`` without an answer."""
+        link = self.link
+        timeout = self.cfg.reply_timeout_s
+        gen = link.generation
+        resend_at = time.monotonic() + timeout
+        misses = 0
+        while True:
+            for _t, m in link.recv():
+                mid = m.get_msgId()
+                if mid == _ACT:
+                    if m.time_usec == want_us:
+                        return hil.msg_to_cmd(m, self.cmd)
+                    self.stale += 1
+                elif mid != _HB:
+                    self._handle_other(m)
+            if self._stopped():
+                return None
+            now = time.monotonic()
+            if link.generation != gen:  # a new fc (UDP takeover / TCP reconnect): start it off
+                self._events()
+                gen = link.generation
+                link.send_bytes(self._sensor_buf)
+                self.resends += 1
+                resend_at = now + timeout
+            elif now >= resend_at:
+                misses += 1
+                self.resends += 1
+                if not link.connected:
+                    if misses == 1 or misses % 5 == 0:
+                        self.say(f"fc disconnected; waiting on {link.endpoint} (sim time {want_us * 1e-6:.3f} s)")
+                else:
+                    if misses == 1 or misses % 5 == 0:
+                        self.warn(f"no HIL_ACTUATOR_CONTROLS for time_usec {want_us} after "
+                                  f"{misses * timeout:.0f} s; resending HIL_SENSOR")
+                    link.send_bytes(self._sensor_buf)
+                resend_at = now + timeout
+            if now >= self._status_t + self.cfg.status_every_s:
+                self._status()
+            link.service()
+            self._events()
+            self._select(min(resend_at - now, 0.5))
+
+    # -- status ----------------------------------------------------------------------------------
+    def _status(self, final: bool = False) -> None:
+        now = time.monotonic()
+        t_us = self.world.time_us
+        dwall = now - self._status_t
+        rtf = (t_us - self._status_sim_us) * 1e-6 / dwall if dwall > 0 else 0.0
+        tr = self.world.truth
+        if final:
+            wall = now - self._t_start
+            sps = self.steps / wall if wall > 0 else 0.0
+            self.say(f"done: t={t_us * 1e-6:.3f} s, {self.steps} steps in {wall:.2f} s wall "
+                     f"({sps:.0f} steps/s, {t_us * 1e-6 / wall if wall > 0 else 0:.2f}x real time), "
+                     f"resends {self.resends}, stale replies {self.stale}, ignored packets {self.link.rx_foreign}, "
+                     f"bad packets {self.link.bad}")
+        else:
+            self.say(f"t={t_us * 1e-6:8.2f} s  rtf={rtf:6.2f}x  alt={-tr.z:7.3f} m  "
+                     f"mass={self.world.mass:.3f} kg  steps={self.steps}")
+        self._status_t = now
+        self._status_sim_us = t_us
+
+    def _done(self) -> bool:
+        return self.end_us is not None and self.world.time_us >= self.end_us
+
+    # -- the loops -----------------------------------------------------------------------------
+    def run(self) -> int:
+        try:
+            if not self.wait_for_fc():
+                return 0
+            self._t_start = self._status_t = time.monotonic()
+            if self.cfg.realtime:
+                self._run_realtime()
+            else:
+                self._run_lockstep()
+            self._status(final=True)
+            return 0
+        finally:
+            if self.log is not None:
+                self.log.close()
+
+    def _run_lockstep(self) -> None:
+        world = self.world
+        speed = self.cfg.speed
+        sample = world.first_sample()
+        self._status_sim_us = t0_us = sample.time_us
+        wall0 = time.perf_counter()
+        mode = "as fast as possible" if speed <= 0 else f"paced at {speed:g}x real time"
+        self.say(f"lockstep, {self.rate_hz:g} Hz, {mode}"
+                 + (f", until t={self.end_us * 1e-6:g} s" if self.end_us else ""))
+        while not self._done():
+            self._emit(sample)
+            cmd = self._wait_reply(sample.time_us)
+            if cmd is None:
+                return
+            sample = world.step(cmd.u, cmd.gripper)
+            self.steps += 1
+            if speed > 0:
+                target = wall0 + (sample.time_us - t0_us) * 1e-6 / speed
+                now = time.perf_counter()
+                if target > now:
+                    time.sleep(target - now)
+                elif now - target > 0.25:  # far behind (slow fc): do not burst to catch up
+                    wall0 += now - target
+                    self.behind += 1
+            if self.steps % 256 == 0 and time.monotonic() >= self._status_t + self.cfg.status_every_s:
+                self._status()
+
+    def _run_realtime(self) -> None:
+        world, link = self.world, self.link
+        sample = world.first_sample()
+        self._status_sim_us = sample.time_us
+        self.say(f"real time, {self.rate_hz:g} Hz, free-running with the last controls received"
+                 + (f", until t={self.end_us * 1e-6:g} s" if self.end_us else ""))
+        dt = 1.0 / self.rate_hz
+        cmd = self.cmd
+        t0 = time.perf_counter()
+        k = 0
+        self._emit(sample)
+        while not self._done() and not self._stopped():
+            k += 1
+            due = t0 + k * dt
+            while True:
+                for _t, m in link.recv():
+                    mid = m.get_msgId()
+                    if mid == _ACT:
+                        if m.time_usec <= sample.time_us:
+                            hil.msg_to_cmd(m, cmd)
+                        else:
+                            self.stale += 1
+                    elif mid != _HB:
+                        self._handle_other(m)
+                now = time.perf_counter()
+                rem = due - now
+                if rem <= 0 or self._stopped():
+                    break
+                link.service()
+                self._select(min(rem, 0.05))
+            if now - due > 0.25:  # fell far behind the wall clock: resynchronise, do not burst
+                t0 += now - due
+                self.behind += 1
+            sample = world.step(cmd.u, cmd.gripper)
+            self.steps += 1
+            self._emit(sample)
+            if self.steps % 64 == 0:
+                self._events()
+                if time.monotonic() >= self._status_t + self.cfg.status_every_s:
+                    self._status()

@@ -1,0 +1,394 @@
+"""fc.links.hil: HIL message conversions (units, flags, channels), the codec, endpoints and the
+two transports on loopback. No processes here (see test_sitl.py for those)."""
+from __future__ import annotations
+
+import io
+import math
+import random
+import socket
+import struct
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from fc.links import hil
+from fc.messages import (
+    FIELDS_ACCEL,
+    FIELDS_BARO,
+    FIELDS_GYRO,
+    FIELDS_MAG,
+    ActuatorCommand,
+    GpsSample,
+    SensorSample,
+)
+
+F32 = 1e-6  # relative tolerance of a float32 round trip
+
+
+def wire(msg, sysid=1, compid=51) -> bytes:
+    return hil.Codec(sysid, compid).pack(msg)
+
+
+def decode(buf: bytes):
+    msgs = hil.Codec(0, 0).feed(buf, datagram=True)
+    assert len(msgs) == 1, msgs
+    return msgs[0]
+
+
+def header(buf: bytes) -> tuple:
+    """MAVLink 2 header: magic, len, incompat, compat, seq, sysid, compid, msgid."""
+    magic, ln, inc, comp, seq, sysid, compid = struct.unpack_from("<BBBBBBB", buf)
+    msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+    return magic, ln, inc, comp, seq, sysid, compid, msgid
+
+
+# -- HIL_SENSOR --------------------------------------------------------------------------------
+def _sample(**kw) -> SensorSample:
+    s = SensorSample(time_us=123_456_789, ax=0.12, ay=-0.34, az=-9.81, gx=0.01, gy=-0.02, gz=0.03,
+                     mx=0.21, my=-0.01, mz=0.42, abs_pressure_hpa=955.123, pressure_alt_m=490.25,
+                     temperature_c=11.5,
+                     fields_updated=FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO)
+    for k, v in kw.items():
+        setattr(s, k, v)
+    return s
+
+
+def test_sensor_roundtrip_and_units():
+    s = _sample()
+    buf = wire(hil.sensor_to_msg(s))
+    magic, _, _, _, _, sysid, compid, msgid = header(buf)
+    assert (magic, sysid, compid, msgid) == (0xFD, 1, 51, 107)  # MAVLink 2, sim 1/51, HIL_SENSOR
+    m = decode(buf)
+    assert m.time_usec == s.time_us and m.id == 0
+    assert m.zacc == pytest.approx(-9.81, rel=F32)  # specific force FRD: about -9.8 at rest
+    assert m.abs_pressure == pytest.approx(955.123, rel=F32)  # hPa
+    assert m.diff_pressure == 0.0
+    out = hil.msg_to_sensor(m)
+    for k in ("ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz", "abs_pressure_hpa", "pressure_alt_m",
+              "temperature_c"):
+        assert getattr(out, k) == pytest.approx(getattr(s, k), rel=F32, abs=1e-7), k
+    assert out.time_us == s.time_us
+    assert out.fields_updated == hil.FIELDS_ALL
+
+
+def test_sensor_fields_updated_whole_groups_only():
+    # SPEC: accel 0b111, gyro 0b111000, mag 0b111000000, baro bits 9, 11, 12 together
+    assert hil.FIELDS_ALL == 0b1_1010_0000_0000 | 0b1_1111_1111
+    assert FIELDS_BARO == (1 << 9) | (1 << 11) | (1 << 12)
+    s = _sample(fields_updated=FIELDS_ACCEL | FIELDS_GYRO)  # IMU only (mag and baro not due)
+    m = decode(wire(hil.sensor_to_msg(s)))
+    assert m.fields_updated == FIELDS_ACCEL | FIELDS_GYRO
+    # a partial group on the wire is not a group: dropped on decode
+    raw = mavlink.MAVLink_hil_sensor_message(1, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 15,
+                                             FIELDS_ACCEL | FIELDS_GYRO | (1 << 9) | 0b11000000, 0)
+    assert hil.msg_to_sensor(decode(wire(raw))).fields_updated == FIELDS_ACCEL | FIELDS_GYRO
+    # an encoder never sends a partial group either
+    s2 = _sample(fields_updated=FIELDS_ACCEL | (1 << 9))
+    assert decode(wire(hil.sensor_to_msg(s2))).fields_updated == FIELDS_ACCEL
+    # 0 = a complete sample
+    assert decode(wire(hil.sensor_to_msg(_sample(fields_updated=0)))).fields_updated == hil.FIELDS_ALL
+
+
+def test_sensor_decode_in_place_reuses_object():
+    out = SensorSample()
+    m = decode(wire(hil.sensor_to_msg(_sample())))
+    assert hil.msg_to_sensor(m, out) is out
+    assert out.time_us == 123_456_789
+
+
+# -- HIL_GPS -----------------------------------------------------------------------------------
+def test_gps_units():
+    g = GpsSample(time_us=5_000_000, lat_deg=47.3977421, lon_deg=8.5455941, alt_m=490.123, vn=1.5,
+                  ve=-2.0, vd=0.25, eph_m=0.3, epv_m=0.45, fix_type=3, satellites=12)
+    m = decode(wire(hil.gps_to_msg(g)))
+    assert m.get_msgId() == 113
+    assert m.lat == 473977421 and m.lon == 85455941  # degE7
+    assert m.alt == 490123  # mm AMSL
+    assert (m.vn, m.ve, m.vd) == (150, -200, 25)  # cm/s
+    assert m.vel == 250  # ground speed cm/s
+    assert m.cog == round((math.degrees(math.atan2(-2.0, 1.5)) % 360) * 100)  # cdeg, 0..35999
+    assert (m.eph, m.epv) == (30, 45)  # cm
+    assert m.fix_type == 3 and m.satellites_visible == 12
+    back = hil.msg_to_gps(m)
+    assert back.lat_deg == pytest.approx(g.lat_deg, abs=1e-7)
+    assert back.alt_m == pytest.approx(g.alt_m, abs=1e-3)
+    assert (back.vn, back.ve, back.vd) == pytest.approx((1.5, -2.0, 0.25))
+    assert back.eph_m == pytest.approx(0.3) and back.time_us == 5_000_000
+
+
+def test_gps_cog_unknown_when_still_and_cardinal_directions():
+    still = decode(wire(hil.gps_to_msg(GpsSample(vn=0.0, ve=0.0))))
+    assert still.cog == 65535 and math.isnan(hil.gps_cog_deg(still))
+    north = decode(wire(hil.gps_to_msg(GpsSample(vn=3.0, ve=0.0))))
+    east = decode(wire(hil.gps_to_msg(GpsSample(vn=0.0, ve=3.0))))
+    west = decode(wire(hil.gps_to_msg(GpsSample(vn=0.0, ve=-3.0))))
+    assert (north.cog, east.cog, west.cog) == (0, 9000, 27000)
+
+
+def test_gps_unknown_accuracy_and_nonfinite_values():
+    m = decode(wire(hil.gps_to_msg(GpsSample(eph_m=math.nan, epv_m=math.inf, vn=math.nan))))
+    assert m.eph == 65535 and m.epv == 65535 and m.vn == 0
+    back = hil.msg_to_gps(m)
+    assert math.isnan(back.eph_m)
+
+
+# -- HIL_ACTUATOR_CONTROLS ---------------------------------------------------------------------
+def test_actuator_armed_channels_mode_flags():
+    cmd = ActuatorCommand(time_us=987_654_321_012, u=[0.1, 0.2, 0.3, 0.4], gripper=1.0, armed=True)
+    buf = wire(hil.cmd_to_msg(cmd, lockstep=True), 1, 1)
+    assert header(buf)[5:] == (1, 1, 93)  # fc sysid 1 compid 1
+    m = decode(buf)
+    assert m.time_usec == 987_654_321_012  # echoes the sample
+    assert m.mode == 129  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | SAFETY_ARMED
+    assert m.flags == 1  # lockstep
+    assert list(m.controls[:4]) == pytest.approx([0.1, 0.2, 0.3, 0.4], rel=F32)
+    assert m.controls[8] == 1.0  # gripper release
+    assert all(m.controls[i] == 0.0 for i in range(16) if i not in (0, 1, 2, 3, 8))
+    back = hil.msg_to_cmd(m)
+    assert back.armed and back.gripper == 1.0 and back.u == pytest.approx([0.1, 0.2, 0.3, 0.4], rel=F32)
+    assert hil.is_lockstep(m)
+
+
+def test_actuator_disarmed_is_all_zero_without_armed_bit():
+    cmd = ActuatorCommand(time_us=42, u=[0.5, 0.5, 0.5, 0.5], gripper=-1.0, armed=False)
+    m = decode(wire(hil.cmd_to_msg(cmd, lockstep=False), 1, 1))
+    assert m.mode == 1 and not (m.mode & 128)
+    assert m.flags == 0  # not lockstep
+    assert list(m.controls) == [0.0] * 16
+    assert m.time_usec == 42
+
+
+def test_actuator_clamping_and_nan():
+    cmd = ActuatorCommand(time_us=1, u=[math.nan, -0.5, 1.7, math.inf], gripper=-7.0, armed=True)
+    m = decode(wire(hil.cmd_to_msg(cmd)))
+    assert list(m.controls[:4]) == [0.0, 0.0, 1.0, 0.0]
+    assert m.controls[8] == -1.0
+    # decoding a hostile message clamps too; without the armed bit everything is 0 (as Gazebo does)
+    raw = mavlink.MAVLink_hil_actuator_controls_message(7, [2.0, -1.0, math.nan, 0.5] + [0.0] * 4 + [0.3] + [0.0] * 7,
+                                                        129, 1)
+    c = hil.msg_to_cmd(decode(wire(raw)))
+    assert c.u == [1.0, 0.0, 0.0, 0.5] and c.gripper == pytest.approx(0.3, rel=F32)
+    raw_d = mavlink.MAVLink_hil_actuator_controls_message(7, [0.9] * 16, 1, 1)
+    c = hil.msg_to_cmd(decode(wire(raw_d)))
+    assert not c.armed and c.u == [0.0] * 4 and c.gripper == 0.0
+
+
+# -- HIL_STATE_QUATERNION ----------------------------------------------------------------------
+class _Truth:
+    x, y, z = 12.34, -5.67, -2.5
+    vx, vy, vz = 1.0, -0.5, -0.2
+    qw, qx, qy, qz = math.cos(0.2), 0.0, 0.0, math.sin(0.2)  # yaw 0.4 rad
+    p, q, r = 0.01, -0.02, 0.03
+
+
+def test_truth_roundtrip():
+    origin = (47.397742, 8.545594, 488.0)
+    m = decode(wire(hil.truth_to_msg(3_000_000, _Truth, origin, (0.0, 0.0, -9.80665))))
+    assert m.get_msgId() == 115 and m.time_usec == 3_000_000
+    assert m.alt == 490500  # mm AMSL = 488 m + 2.5 m up
+    assert (m.vx, m.vy, m.vz) == (100, -50, -20)  # cm/s
+    assert m.zacc == -1000  # mG
+    tr = hil.msg_to_truth(m, origin)
+    assert (tr.x, tr.y, tr.z) == pytest.approx((12.34, -5.67, -2.5), abs=0.012)  # degE7 ~ 1.1 cm
+    assert tr.altitude == pytest.approx(2.5, abs=1e-3)
+    assert tr.euler[2] == pytest.approx(0.4, abs=1e-6)
+    assert (tr.p, tr.q, tr.r) == pytest.approx((0.01, -0.02, 0.03), rel=F32)
+
+
+def test_truth_projection_matches_the_simulated_gps():
+    sensors = pytest.importorskip("sim_bridge.sensors")
+    suite = sensors.SensorSuite()
+
+    class P:
+        x, y, z, vx, vy, vz = 100.0, -40.0, -10.0, 0.0, 0.0, 0.0
+
+    g = suite.gps(P, 0)
+    lat, lon, alt = hil.ned_to_geodetic(P.x, P.y, P.z, (suite.home_lat, suite.home_lon, suite.home_alt_m))
+    assert lat == pytest.approx(g.lat_deg, abs=1e-9) and lon == pytest.approx(g.lon_deg, abs=1e-9)
+    assert alt == pytest.approx(g.alt_m)
+
+
+# -- codec: pymavlink byte identity, robustness ------------------------------------------------
+def test_codec_is_pymavlink_byte_for_byte():
+    """No fast path: what Codec.pack emits is exactly pymavlink's MAVLink.send output."""
+    f = io.BytesIO()
+    ref = mavlink.MAVLink(f, 1, 51)
+    ours = hil.Codec(1, 51)
+    msgs = [hil.sensor_to_msg(_sample(time_us=i * 2000)) for i in range(300)]
+    msgs += [hil.cmd_to_msg(ActuatorCommand(time_us=5, u=[0.5] * 4, armed=True))]
+    out = bytearray()
+    for m in msgs:
+        ref.send(m)
+        out += ours.pack(m)
+    assert bytes(out) == f.getvalue()  # including sequence numbers wrapping at 256
+
+
+def test_codec_concatenated_and_split_stream():
+    c = hil.Codec(1, 51)
+    blob = b"".join(c.pack(hil.sensor_to_msg(_sample(time_us=i))) for i in range(5))
+    rx = hil.Codec(0, 0)
+    got = []
+    for i in range(0, len(blob), 7):  # TCP: arbitrary splits
+        got += rx.feed(blob[i:i + 7])
+    assert [m.time_usec for m in got] == [0, 1, 2, 3, 4] and rx.bad == 0
+    assert [m.time_usec for m in hil.Codec(0, 0).feed(blob, datagram=True)] == [0, 1, 2, 3, 4]
+
+
+def test_codec_garbage_truncation_crc_never_raise():
+    good = wire(hil.sensor_to_msg(_sample()))
+    rx = hil.Codec(0, 0)
+    assert rx.feed(b"\x00\x01garbage\xff" * 10, datagram=True) == []
+    assert rx.feed(good[:20], datagram=True) == []  # truncated datagram: dropped, not carried over
+    assert [m.get_msgId() for m in rx.feed(good, datagram=True)] == [107]
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    assert rx.feed(bytes(bad_crc), datagram=True) == []
+    assert rx.bad >= 3
+    rng = random.Random(1)
+    for _ in range(2000):
+        n = rng.randrange(0, 300)
+        data = bytes(rng.randrange(256) for _ in range(n))
+        if rng.random() < 0.3:
+            data = b"\xfd" + data
+        rx.feed(data, datagram=True)  # must not raise
+    assert [m.get_msgId() for m in rx.feed(good, datagram=True)] == [107]
+
+
+def test_codec_speed_is_fine():
+    """pymavlink is fast enough (no hand-written fast path): < 50 us per HIL_SENSOR pack + parse."""
+    c, rx = hil.Codec(1, 51), hil.Codec(0, 0)
+    m = hil.sensor_to_msg(_sample())
+    t = time.perf_counter()
+    for _ in range(2000):
+        rx.feed(c.pack(m), datagram=True)
+    assert (time.perf_counter() - t) / 2000 < 50e-6
+
+
+# -- endpoints ---------------------------------------------------------------------------------
+def test_parse_endpoint():
+    assert hil.parse_endpoint("udp:127.0.0.1:4560") == hil.Endpoint("udp", "127.0.0.1", 4560)
+    assert str(hil.parse_endpoint("TCP:localhost:1")) == "tcp:localhost:1"
+    for bad in ("udp:127.0.0.1", "serial:/dev/tty:1", "udp::4560", "udp:h:x", "udp:h:0", "udp:h:70000"):
+        with pytest.raises(ValueError):
+            hil.parse_endpoint(bad)
+    with pytest.raises(ValueError, match="udp"):
+        hil.parse_endpoint("tcp:h:1", protos=("udp",))
+
+
+# -- transports on loopback --------------------------------------------------------------------
+def _free_port(kind=socket.SOCK_DGRAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def _recv_until(link, n=1, timeout=2.0, service=()):
+    out = []
+    end = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < end:
+        for x in service:
+            x.service()
+        out += link.recv()
+        time.sleep(0.001)
+    return out
+
+
+def test_udp_link_pair_heartbeat_first_and_peer_filtering():
+    ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
+    sim = hil.SimUdpServer(ep)
+    fc = hil.FcUdpLink(ep)
+    try:
+        assert sim.peer is None
+        # a sensor sample before any HEARTBEAT is not from a peer: ignored
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.sendto(wire(hil.cmd_to_msg(ActuatorCommand())), ep.sockaddr())
+        fc.send(hil.heartbeat_msg())
+        got = _recv_until(sim)
+        assert [m.get_msgId() for _, m in got] == [0] and sim.peer == ("127.0.0.1", fc.local_port)
+        assert sim.rx_foreign == 1
+        assert sim.pop_events() and sim.generation == 1
+        # the live peer keeps the link: another address is ignored, even with a HEARTBEAT
+        stranger.sendto(wire(hil.heartbeat_msg()), ep.sockaddr())
+        sim.send(hil.sensor_to_msg(_sample(time_us=10)))
+        (t_rx, m), = _recv_until(fc)
+        assert m.get_msgId() == 107 and m.get_srcComponent() == 51 and isinstance(t_rx, int)
+        time.sleep(0.05)
+        assert sim.recv() == [] and sim.rx_foreign == 2 and sim.peer[1] == fc.local_port
+        # the fc ignores datagrams that do not come from the simulator's address
+        stranger.sendto(wire(hil.sensor_to_msg(_sample(time_us=99))), ("127.0.0.1", fc.local_port))
+        time.sleep(0.05)
+        assert fc.recv() == [] and fc.rx_foreign == 1
+        stranger.close()
+    finally:
+        sim.close()
+        fc.close()
+
+
+def test_udp_busy_port_is_a_clear_error():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    try:
+        with pytest.raises(hil.LinkError, match=f"udp:127.0.0.1:{port}: address already in use"):
+            hil.SimUdpServer(hil.Endpoint("udp", "127.0.0.1", port))
+    finally:
+        s.close()
+
+
+def test_tcp_link_pair_connect_exchange_reconnect():
+    ep = hil.Endpoint("tcp", "127.0.0.1", _free_port(socket.SOCK_STREAM))
+    fc = hil.FcTcpLink(ep, retry_s=0.05)  # nobody listening yet: keeps retrying, never raises
+    time.sleep(0.1)
+    fc.service()
+    assert not fc.connected
+    sim = hil.SimTcpServer(ep)
+    try:
+        end = time.monotonic() + 3
+        while not (fc.connected and sim.connected) and time.monotonic() < end:
+            fc.service()
+            sim.service()
+            time.sleep(0.01)
+        assert fc.connected and sim.connected
+        fc.send(hil.heartbeat_msg())
+        assert [m.get_msgId() for _, m in _recv_until(sim)] == [0]
+        for i in range(50):
+            sim.send(hil.sensor_to_msg(_sample(time_us=i)))
+        got = _recv_until(fc, 50)
+        assert [m.time_usec for _, m in got] == list(range(50))
+        # a second fc is refused while one is connected
+        other = socket.create_connection(ep.sockaddr())
+        time.sleep(0.05)
+        sim.service()
+        assert sim.rx_foreign == 1
+        other.close()
+        # the fc goes away -> the simulator notices and accepts the next one
+        gen = sim.generation
+        fc.close()
+        _recv_until(sim, 1, timeout=0.3)
+        assert not sim.connected
+        fc2 = hil.FcTcpLink(ep)
+        end = time.monotonic() + 3
+        while not (fc2.connected and sim.connected) and time.monotonic() < end:
+            fc2.service()
+            sim.service()
+            time.sleep(0.01)
+        assert sim.connected and sim.generation == gen + 1
+        fc2.close()
+    finally:
+        sim.close()
+        fc.close()
+
+
+def test_tcp_busy_port_is_a_clear_error():
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    port = s.getsockname()[1]
+    try:
+        with pytest.raises(hil.LinkError, match="address already in use"):
+            hil.SimTcpServer(hil.Endpoint("tcp", "127.0.0.1", port))
+    finally:
+        s.close()
