@@ -3,8 +3,9 @@
 All metrics take a fc-side record and a truth record sampled at the same steps (the in-process
 :class:`~sim_bridge.inprocess.Trace`, or a SITL log aligned with the simulator's CSV):
 
-- ``alt_rmse_m``: RMSE of true altitude minus the reference z_d, from 5 s after take-off
-  (steady tracking; for a pure hover this is the steady altitude RMSE).
+- ``alt_rmse_m``: RMSE of true altitude minus the reference z_d over the *steady* window: from 5 s
+  after take-off, leaving out the 5 s after each mass / force event (those transients are what
+  ``dip_m`` and ``mass_t2pct_s`` measure). Setpoint changes stay in: tracking is steady work.
 - ``att_rmse_deg``: RMSE of true roll and pitch minus the controller's roll_d / pitch_d, same window.
 - ``settle_s``: time from the take-off command until the true altitude stays within 2 cm of the
   commanded take-off altitude (the first setpoint, not the smoothed reference) until the next setpoint
@@ -13,7 +14,8 @@ All metrics take a fc-side record and a truth record sampled at the same steps (
 - ``mass_t2pct_s``: per mass change (and from take-off for the initial guess), the time until m_hat
   enters and stays within 2 % of the true mass for the rest of that segment; the worst is reported.
 - ``mass_err_pct``: steady |m_hat - m| / m in %, mean over the last 2 s of each segment, worst segment.
-- ``u1_tv``: total variation of U1 per second, sum |dU1| / T over the steady window (chattering).
+- ``u1_tv``: total variation of U1 per second, sum |dU1| / T over the same steady window (the
+  chattering measure; a recovery from a mass step is control action, not chattering).
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ import numpy as np
 
 SETTLE_BAND_M = 0.02
 MASS_BAND = 0.02
+TRANSIENT_S = 5.0  # s after a mass / force event left out of the steady window
 
 
 def _nan() -> float:
@@ -51,15 +54,19 @@ def compute(fc: dict, truth: dict, mass_events: list[float], force_events: list[
     alt = -truth["z"]
     err = alt - (-fc["z_d"])  # both z up; the log's z_d is NED
     steady = t >= t_to + 5.0
+    for te in list(mass_events) + list(force_events):
+        steady &= ~((t >= te) & (t < te + TRANSIENT_S))
     if steady.any():
         out["alt_rmse_m"] = float(np.sqrt(np.mean(err[steady] ** 2)))
         droll = np.degrees(truth["roll"] - fc["roll_d"])[steady]
         dpitch = np.degrees(truth["pitch"] - fc["pitch_d"])[steady]
         out["att_rmse_deg"] = float(np.sqrt(np.mean(np.concatenate([droll, dpitch]) ** 2)))
-        u1 = fc["U1"][steady]
-        T = float(t[steady][-1] - t[steady][0])
+        # total variation inside the steady samples only (no jump across a left-out window)
+        du = np.abs(np.diff(fc["U1"]))
+        both = steady[1:] & steady[:-1]
+        T = float(np.sum(np.diff(t)[both]))
         if T > 0:
-            out["u1_tv"] = float(np.sum(np.abs(np.diff(u1))) / T)
+            out["u1_tv"] = float(np.sum(du[both]) / T)
     # settle: from take-off until the next setpoint / event after it
     later = [x for x in list(setpoint_times) + list(mass_events) + list(force_events) if x > t_to + 0.5]
     t_end = min(later) if later else float(t[-1])

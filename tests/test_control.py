@@ -279,7 +279,7 @@ def _traj(t):
 
 @pytest.mark.parametrize("eta", [0.0, 0.3])
 def test_lyapunov_function_of_eq19_never_increases(eta):
-    st = store(ASMC_S_DZ=0.0, ASMC_M_MIN=0.01, ASMC_M_MAX=10.0, ASMC_Z_ETA=eta, MPC_THR_MIN=0.0)
+    st = store(ASMC_S_DZ=0.0, ASMC_M_MIN=0.01, ASMC_M_MAX=10.0, ASMC_Z_ETA=eta, MPC_THR_MIN=0.0, ASMC_U1_LPF=0.0)
     m, gamma = 0.686, st.get("ASMC_GAMMA")
     dt = 1e-4
     vs = []
@@ -299,7 +299,7 @@ def test_lyapunov_function_of_eq19_never_increases(eta):
 
 def test_lyapunov_derivative_is_exactly_minus_m_k_s2():
     """dV/dt = -m K S^2 - m eta S sat(S/Phi) along the loop (PAPER-NOTES: exact for this law)."""
-    st = store(ASMC_S_DZ=0.0, ASMC_M_MIN=0.01, ASMC_M_MAX=10.0, ASMC_Z_ETA=0.3)
+    st = store(ASMC_S_DZ=0.0, ASMC_M_MIN=0.01, ASMC_M_MAX=10.0, ASMC_Z_ETA=0.3, ASMC_U1_LPF=0.0)
     m, gamma = 0.686, st.get("ASMC_GAMMA")
     dt = 1e-4
     rows = []

@@ -378,16 +378,16 @@ def _hover_until(est, t_end, z_up=0.0, k0=0):
 
 def test_altitude_observer_finite_time_from_half_a_metre():
     """The paper's observer (no bias integral) with gains for f+ = 2 m/s^2 (alpha 2.12, beta 2.2):
-    a 0.5 m observer error is < 1 cm within 1 s without noise. The noise-tuned defaults (f+ = 0.05,
-    bias integral on) take about 5 s (docs/ESTIMATION.md: the trade-off)."""
+    a 0.5 m observer error is < 1 cm within 1 s without noise. The noise-tuned defaults (f+ = 0.02,
+    bias integral on) take about 9 s (docs/ESTIMATION.md: the trade-off)."""
     fast = {"STO_Z_ALPHA": 2.12, "STO_Z_BETA": 2.2, "STO_Z_BIAS_K": 0.0}
-    for params, t_max in ((fast, 1.0), ({}, 6.0)):
+    for params, t_max in ((fast, 1.0), ({}, 10.0)):
         est, _ = make(params)
         e, k = _hover_until(est, 1.0, z_up=0.0)
         est.sto_z.x1 += 0.5
         t0 = k * DT
         last_bad = t0
-        while k * DT < t0 + 8.0:
+        while k * DT < t0 + 12.0:
             e, k = _hover_until(est, (k + 1) * DT, k0=k)
             if abs(e.z) >= 0.01:
                 last_bad = k * DT

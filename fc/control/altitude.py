@@ -28,6 +28,12 @@ Robustness modifications (each one freezes dm_hat, never changes its sign):
   * ``adapt_enabled`` (set by the core): False while disarmed / on the ground, where the ground
     reaction would be learnt as mass.
 
+Output filter: ``ASMC_U1_LPF`` (Hz) low-passes the commanded U1 (first order). The altitude
+observer's injection ``alpha sqrt|e| sgn e`` makes the estimated z wander at every baro sample; with
+the law's stiffness (about m (lam K + eta lam / Phi) = 13 N/m) that reached the motors as U1 chatter
+(``u1_tv``). At 4 Hz, against a loop near 1 Hz, the filter removes it for a few degrees of phase. 0
+turns it off (the exact law, as in the Lyapunov test).
+
 The tilt compensation ``1 / (cos(phi) cos(theta))`` uses the estimated attitude with
 ``cos(phi) cos(theta) >= COS_TILT_MIN`` (60 degrees), so it stays finite.
 """
@@ -41,7 +47,7 @@ from ._tunable import Tunable
 COS_TILT_MIN = 0.5  # the tilt compensation saturates beyond 60 degrees of tilt
 
 PARAMS = [
-    ParamDef("ASMC_Z_LAM", 3.0, 0.1, 20.0, "1/s", "altitude sliding surface slope lambda_z: S = de + lam e"),
+    ParamDef("ASMC_Z_LAM", 2.0, 0.1, 20.0, "1/s", "altitude sliding surface slope lambda_z: S = de + lam e"),
     ParamDef("ASMC_Z_K", 8.0, 0.1, 50.0, "1/s", "altitude reaching gain K: dS = -K S"),
     ParamDef("ASMC_Z_ETA", 0.2, 0.0, 5.0, "m/s^2", "altitude switching gain eta (-eta sat(S/Phi))"),
     ParamDef("ASMC_Z_PHI", 0.2, 0.005, 5.0, "m/s", "altitude boundary-layer width Phi of sat(S/Phi)"),
@@ -50,6 +56,8 @@ PARAMS = [
     ParamDef("ASMC_M_MIN", 0.1, 0.01, 10.0, "kg", "lower projection bound of m_hat"),
     ParamDef("ASMC_M_MAX", 2.0, 0.01, 10.0, "kg", "upper projection bound of m_hat"),
     ParamDef("ASMC_S_DZ", 0.005, 0.0, 1.0, "m/s", "adaptation dead-zone: m_hat frozen while |S| < S_dz"),
+    ParamDef("ASMC_U1_LPF", 4.0, 0.0, 100.0, "Hz",
+             "first-order low-pass on the commanded U1 (0 = off): keeps observer noise off the motors"),
     ParamDef("MPC_THR_MIN", 0.12, 0.0, 0.5, "",
              "minimum collective thrust in flight, fraction of thrust_max (keeps attitude authority)"),
 ]
@@ -78,6 +86,7 @@ class AltitudeAsmc(Tunable):
         ("ASMC_M_MAX", "m_max", 1.0, False),
         ("ASMC_S_DZ", "s_dz", 1.0, False),
         ("MPC_THR_MIN", "thr_min", 1.0, False),
+        ("ASMC_U1_LPF", "u1_lpf_hz", 1.0, False),
     )
 
     def __init__(self, thrust_max: float, store):
@@ -102,6 +111,7 @@ class AltitudeAsmc(Tunable):
         self._hi = hi
         self._inv_phi = 1.0 / self.phi
         self._u1_min = self.thr_min * self.thrust_max
+        self._u1_tau = 1.0 / (6.283185307179586 * self.u1_lpf_hz) if self.u1_lpf_hz > 0.0 else 0.0
         if hasattr(self, "m_hat"):
             self.m_hat = self._project(self.m_hat)
 
@@ -171,6 +181,9 @@ class AltitudeAsmc(Tunable):
         self.e = e
         self.de = de
         self.w = w
+        tau = self._u1_tau
+        if tau > 0.0:  # output filter: the law above (and its adaptation) is unchanged
+            u1 = self.u1 + (u1 - self.u1) * (dt / (dt + tau))
         self.u1 = u1
         self.u1_sat = u1_sat
         self.tilt_clamped = tilt_clamped

@@ -123,9 +123,9 @@ PARAMS: list[ParamDef] = [
        "1 (>= 0.5): with a valid GPS, correct tilt from GPS velocity instead of taking the accelerometer "
        "as gravity; 0: accelerometer only"),
     _f("EST_INIT_T", 0.2, 0.02, 2.0, "s", "Initial alignment window: sensor averages for attitude, bias, baro zero"),
-    _f("STO_Z_ALPHA", 0.335, 0.0, 20.0, "m^0.5/s",
-       "Altitude super-twisting observer alpha (accel input: f+ = 0.05 m/s^2 -> 1.5 sqrt(f+))"),
-    _f("STO_Z_BETA", 0.055, 0.0, 50.0, "m/s^2", "Altitude super-twisting observer beta (1.1 f+)"),
+    _f("STO_Z_ALPHA", 0.212, 0.0, 20.0, "m^0.5/s",
+       "Altitude super-twisting observer alpha (accel input: f+ = 0.02 m/s^2 -> 1.5 sqrt(f+))"),
+    _f("STO_Z_BETA", 0.022, 0.0, 50.0, "m/s^2", "Altitude super-twisting observer beta (1.1 f+)"),
     _f("STO_Z_BIAS_K", 0.1, 0.0, 2.0, "1/s",
        "Vertical accel bias learning rate (integral of the beta injection; 0 = off; accel input only)"),
     _f("STO_Z_MODE", 0.0, 0.0, 1.0, "",
