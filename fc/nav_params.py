@@ -1,0 +1,55 @@
+"""Commander / navigator / failsafe parameters (names and meaning follow PX4 where PX4 has them).
+
+Defaults are chosen for the paper's small vehicle (0.486 kg, flights of a metre or two), not for
+PX4's 2 kg reference quad: PX4's MIS_TAKEOFF_ALT is 2.5 m and NAV_ACC_RAD 10 m; here 1.0 m and
+0.3 m. Every value is REAL32 on the wire; integer-valued ones (NAV_DLL_ACT, COM_ARM_WO_GPS) are
+rounded where used. All times are *simulated* seconds.
+"""
+from __future__ import annotations
+
+from fc.params import ParamDef
+
+PARAMS: list[ParamDef] = [
+    # --- take-off, landing, mission geometry -----------------------------------------------------
+    ParamDef("MIS_TAKEOFF_ALT", 1.0, 0.2, 50.0, "m",
+             "Take-off altitude above home for NAV_TAKEOFF with p7 NaN (MAVSDK) and for missions that "
+             "start on the ground (PX4 default 2.5 m; 1.0 m matches the paper's flights)"),
+    ParamDef("MPC_TKO_SPEED", 0.8, 0.1, 5.0, "m/s", "Climb speed during take-off"),
+    ParamDef("MPC_LAND_SPEED", 0.4, 0.1, 2.0, "m/s", "Descent speed in LAND and mission NAV_LAND"),
+    ParamDef("MPC_XY_CRUISE", 1.0, 0.1, 10.0, "m/s",
+             "Horizontal speed of mission legs and DO_REPOSITION (DO_CHANGE_SPEED overrides it for a mission)"),
+    ParamDef("MPC_Z_V_AUTO", 0.8, 0.1, 5.0, "m/s", "Vertical speed of mission legs"),
+    ParamDef("NAV_ACC_RAD", 0.3, 0.05, 50.0, "m",
+             "Horizontal acceptance radius of a waypoint (mission item p2, when > 0, overrides it)"),
+    ParamDef("NAV_MC_ALT_RAD", 0.2, 0.05, 10.0, "m", "Vertical acceptance radius of a waypoint / take-off"),
+    ParamDef("MIS_YAW_ERR", 12.0, 1.0, 90.0, "deg",
+             "Heading error under which a waypoint with a finite yaw (p4) counts as reached "
+             "(given up after 5 s, as PX4's MIS_YAW_TMT)"),
+    ParamDef("RTL_RETURN_ALT", 1.5, 0.5, 100.0, "m",
+             "RTL: climb to at least this altitude above home before flying home, then land"),
+    # --- land detector ---------------------------------------------------------------------------
+    ParamDef("LNDMC_Z_VEL_MAX", 0.25, 0.05, 2.0, "m/s",
+             "Land detector: vertical speed below which the vehicle may be on the ground"),
+    ParamDef("LNDMC_XY_VEL_MAX", 0.5, 0.05, 5.0, "m/s", "Land detector: horizontal speed limit"),
+    ParamDef("LNDMC_LOW_T_THR", 0.5, 0.05, 0.9, "",
+             "Land detector: collective thrust below this fraction of the nominal hover thrust, while "
+             "the setpoint pushes down, counts as ground contact"),
+    ParamDef("LNDMC_TRIG_TIME", 0.5, 0.1, 10.0, "s",
+             "Land detector: how long ground contact (setpoint pushing down and either no vertical "
+             "motion or thrust below LNDMC_LOW_T_THR) must last before 'landed'"),
+    # --- arming / disarming ----------------------------------------------------------------------
+    ParamDef("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s",
+             "Auto-disarm this long after landing (-1 or 0: never)"),
+    ParamDef("COM_DISARM_PRFLT", 10.0, -1.0, 600.0, "s",
+             "Auto-disarm this long after arming if the vehicle does not take off (-1 or 0: never)"),
+    ParamDef("COM_ARM_WO_GPS", 0.0, 0.0, 1.0, "",
+             "1: allow arming without a valid horizontal position (attitude and altitude still required)"),
+    # --- failsafes -------------------------------------------------------------------------------
+    ParamDef("COM_OF_LOSS_T", 0.5, 0.05, 60.0, "s",
+             "Offboard loss timeout: OFFBOARD needs a setpoint this recent to engage and falls back "
+             "to HOLD when they stop for this long (SPEC: 0.5 s)"),
+    ParamDef("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s",
+             "Data-link loss timeout: no GCS heartbeat for this long (simulated time) triggers NAV_DLL_ACT"),
+    ParamDef("NAV_DLL_ACT", 0.0, 0.0, 3.0, "",
+             "Data-link loss action: 0 none (PX4 default), 1 HOLD, 2 RTL, 3 LAND"),
+]

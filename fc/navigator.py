@@ -1,0 +1,447 @@
+"""Navigation behaviours -> Setpoint: idle, hold, take-off, land, go-to (mission legs, reposition,
+RTL), offboard; the mission runner; the land (ground-contact) detector. No I/O, no mode logic: the
+commander decides *which* behaviour runs, this module decides *where* the vehicle should be.
+
+All positions NED metres in the estimator's local frame, yaw radians, time in simulated seconds.
+Moving targets are ramped here (take-off climb, landing descent, a "carrot" along each leg) so the
+controller always sees a reachable setpoint with a velocity feed-forward, whatever smoothing its
+reference generator adds on top.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from fc import mission as M
+from fc.messages import Setpoint, StateEstimate
+
+NAN = math.nan
+
+IDLE, HOLD, TAKEOFF, LAND, GOTO, OFFBOARD = "IDLE", "HOLD", "TAKEOFF", "LAND", "GOTO", "OFFBOARD"
+
+# how far the take-off / landing ramps may run ahead of the vehicle, m
+CLIMB_LEAD_M = 1.0
+DESCENT_LEAD_M = 0.5
+# ground contact: setpoint at least this far below the vehicle (NED z_sp - z), m
+CONTACT_ERR_M = 0.3
+YAW_TIMEOUT_S = 5.0
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def finite(*vals: float) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+@dataclass(slots=True)
+class OffboardTarget:
+    """The last offboard setpoint, resolved to absolute local NED at reception."""
+
+    x: float = NAN
+    y: float = NAN
+    z: float = NAN
+    vx: float = NAN
+    vy: float = NAN
+    vz: float = NAN
+    yaw: float = NAN
+    yaw_rate: float = NAN
+    time_us: int = -1
+
+
+class Navigator:
+    """Runs one behaviour at a time and fills one reused :class:`Setpoint`."""
+
+    def __init__(self, store):
+        self.store = store
+        self.sp = Setpoint()
+        self.behaviour = IDLE
+        self.reached = False  # the current behaviour's target is reached (take-off, go-to, hold)
+        self.ground_time = 0.0  # s the ground-contact conditions have held (land detector)
+        self.offboard = OffboardTarget()
+        # target / ramp state
+        self._x = self._y = self._z = self._yaw = NAN
+        self._zr = NAN  # ramped z
+        self._speed_xy = NAN
+        self._acc_rad = NAN
+        self._yaw_t = 0.0
+        self._yaw_fixed = False
+        self._p0 = (0.0, 0.0, 0.0)
+        self._u = (0.0, 0.0, 0.0)
+        self._len = 0.0
+        self._s = 0.0
+
+    # --- behaviours --------------------------------------------------------------------------
+    def idle(self, est: StateEstimate) -> None:
+        self.behaviour = IDLE
+        self.reached = False
+        self.ground_time = 0.0
+
+    def hold(self, est: StateEstimate, x: float = NAN, y: float = NAN, z: float = NAN, yaw: float = NAN) -> None:
+        self._yaw = yaw if math.isfinite(yaw) else self._kept_yaw(est)
+        self.behaviour = HOLD
+        self._x = x if math.isfinite(x) else est.x
+        self._y = y if math.isfinite(y) else est.y
+        self._z = z if math.isfinite(z) else est.z
+        self.reached = False
+        self.ground_time = 0.0
+
+    def takeoff(self, est: StateEstimate, z_target: float, yaw: float = NAN) -> None:
+        yaw = yaw if math.isfinite(yaw) else self._kept_yaw(est)
+        self.behaviour = TAKEOFF
+        self._x, self._y = est.x, est.y
+        self._z = z_target
+        self._zr = est.z
+        self._yaw = yaw
+        self.reached = False
+        self.ground_time = 0.0
+
+    def land(self, est: StateEstimate, x: float = NAN, y: float = NAN) -> None:
+        self._yaw = self._kept_yaw(est)
+        self.behaviour = LAND
+        self._x = x if math.isfinite(x) else est.x
+        self._y = y if math.isfinite(y) else est.y
+        self._zr = est.z
+        self.reached = False
+        self.ground_time = 0.0
+
+    def goto(self, est: StateEstimate, x: float, y: float, z: float, speed_xy: float = NAN,
+             yaw: float = NAN, acc_rad: float = NAN, start: tuple | None = None) -> None:
+        """Fly a straight leg from ``start`` (default: the current setpoint if holding, else the
+        current position) to (x, y, z); NaN coordinates keep the current one."""
+        if start is None:
+            if self.behaviour in (HOLD, GOTO) and finite(self.sp.x, self.sp.y, self.sp.z):
+                start = (self.sp.x, self.sp.y, self.sp.z)
+            else:
+                start = (est.x, est.y, est.z)
+        x = x if math.isfinite(x) else start[0]
+        y = y if math.isfinite(y) else start[1]
+        z = z if math.isfinite(z) else start[2]
+        self._yaw = yaw if math.isfinite(yaw) else self._kept_yaw(est)
+        self._yaw_fixed = math.isfinite(yaw)
+        self.behaviour = GOTO
+        self._p0 = start
+        d = (x - start[0], y - start[1], z - start[2])
+        self._len = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        self._u = (d[0] / self._len, d[1] / self._len, d[2] / self._len) if self._len > 1e-6 else (0.0, 0.0, 0.0)
+        self._s = 0.0
+        self._x, self._y, self._z = x, y, z
+        self._speed_xy = speed_xy if (math.isfinite(speed_xy) and speed_xy > 0) else self.store.get("MPC_XY_CRUISE")
+        self._acc_rad = acc_rad if (math.isfinite(acc_rad) and acc_rad > 0) else self.store.get("NAV_ACC_RAD")
+        self._yaw_t = 0.0
+        self.reached = False
+        self.ground_time = 0.0
+
+    def set_speed(self, speed_xy: float) -> None:
+        """Change the horizontal speed of the current leg (DO_CHANGE_SPEED)."""
+        if math.isfinite(speed_xy) and speed_xy > 0:
+            self._speed_xy = speed_xy
+
+    def _kept_yaw(self, est: StateEstimate) -> float:
+        """Keep the heading setpoint across behaviours while flying; take the estimate after idle."""
+        if self.behaviour != IDLE and math.isfinite(self._yaw):
+            return self._yaw
+        return est.yaw
+
+    def start_offboard(self, est: StateEstimate) -> None:
+        self._yaw = self._kept_yaw(est)
+        self.behaviour = OFFBOARD
+        self.reached = False
+        self.ground_time = 0.0
+
+    @property
+    def target(self) -> tuple[float, float, float]:
+        return self._x, self._y, self._z
+
+    # --- the step ----------------------------------------------------------------------------
+    def update(self, dt: float, est: StateEstimate, thrust_ratio: float = NAN) -> Setpoint:
+        """One step. ``thrust_ratio``: the controller's collective thrust over the nominal hover
+        thrust (NaN if unknown), for the land detector."""
+        sp = self.sp
+        sp.idle = False
+        sp.vx = sp.vy = sp.vz = NAN
+        sp.yaw_rate = NAN
+        sp.max_speed_xy = NAN
+        b = self.behaviour
+        if b == IDLE:
+            sp.idle = True
+            sp.x, sp.y, sp.z, sp.yaw = est.x, est.y, est.z, est.yaw
+            self.ground_time = 0.0
+            return sp
+        if b == HOLD:
+            sp.x, sp.y, sp.z, sp.yaw = self._x, self._y, self._z, self._yaw
+            self.reached = (math.hypot(est.x - self._x, est.y - self._y) < self.store.get("NAV_ACC_RAD")
+                            and abs(est.z - self._z) < self.store.get("NAV_MC_ALT_RAD"))
+        elif b == TAKEOFF:
+            v = self.store.get("MPC_TKO_SPEED")
+            if self._zr > self._z:  # still climbing (NED: target is more negative)
+                self._zr = max(self._z, self._zr - v * dt, est.z - CLIMB_LEAD_M)
+                sp.vz = -v if self._zr > self._z else NAN
+            sp.x, sp.y, sp.z, sp.yaw = self._x, self._y, self._zr, self._yaw
+            self.reached = self._zr <= self._z and abs(est.z - self._z) < self.store.get("NAV_MC_ALT_RAD")
+        elif b == LAND:
+            v = self.store.get("MPC_LAND_SPEED")
+            self._zr = min(self._zr + v * dt, est.z + DESCENT_LEAD_M)
+            sp.x, sp.y, sp.z, sp.yaw = self._x, self._y, self._zr, self._yaw
+            sp.vz = v
+        elif b == GOTO:
+            self._goto_step(dt, est, sp)
+        elif b == OFFBOARD:
+            ob = self.offboard
+            sp.x, sp.y, sp.z = ob.x, ob.y, ob.z
+            sp.vx, sp.vy, sp.vz = ob.vx, ob.vy, ob.vz
+            # an axis with neither position nor velocity holds where it was
+            if not math.isfinite(sp.x) and not math.isfinite(sp.vx):
+                sp.vx = 0.0
+            if not math.isfinite(sp.y) and not math.isfinite(sp.vy):
+                sp.vy = 0.0
+            if not math.isfinite(sp.z) and not math.isfinite(sp.vz):
+                sp.vz = 0.0
+            if math.isfinite(ob.yaw):
+                self._yaw = ob.yaw
+            elif math.isfinite(ob.yaw_rate):
+                self._yaw = wrap_pi(self._yaw + ob.yaw_rate * dt)
+            sp.yaw = self._yaw
+            sp.yaw_rate = ob.yaw_rate
+        self._land_detector(dt, est, sp, thrust_ratio)
+        return sp
+
+    def _goto_step(self, dt: float, est: StateEstimate, sp: Setpoint) -> None:
+        ux, uy, uz = self._u
+        L = self._len
+        if L > 1e-6:
+            # speed along the line so that neither the horizontal nor the vertical limit is exceeded
+            hxy = math.hypot(ux, uy)
+            vz_max = self.store.get("MPC_Z_V_AUTO")
+            v = min(self._speed_xy / hxy if hxy > 1e-6 else math.inf, vz_max / abs(uz) if abs(uz) > 1e-6 else math.inf)
+            p0 = self._p0
+            s_proj = (est.x - p0[0]) * ux + (est.y - p0[1]) * uy + (est.z - p0[2]) * uz
+            lead = max(1.0, v)
+            self._s = min(L, self._s + v * dt, max(s_proj, 0.0) + lead)
+            s = self._s
+            sp.x, sp.y, sp.z = p0[0] + ux * s, p0[1] + uy * s, p0[2] + uz * s
+            if s < L:
+                sp.vx, sp.vy, sp.vz = ux * v, uy * v, uz * v
+            sp.max_speed_xy = self._speed_xy
+        else:
+            sp.x, sp.y, sp.z = self._x, self._y, self._z
+        sp.yaw = self._yaw
+        at_end = self._s >= L - 1e-9
+        pos_ok = (math.hypot(est.x - self._x, est.y - self._y) < self._acc_rad
+                  and abs(est.z - self._z) < self.store.get("NAV_MC_ALT_RAD"))
+        yaw_ok = True
+        if self._yaw_fixed and at_end and pos_ok:
+            yaw_ok = abs(wrap_pi(est.yaw - self._yaw)) < math.radians(self.store.get("MIS_YAW_ERR"))
+            if not yaw_ok:
+                self._yaw_t += dt
+                yaw_ok = self._yaw_t > YAW_TIMEOUT_S
+        self.reached = at_end and pos_ok and yaw_ok
+
+    def _land_detector(self, dt: float, est: StateEstimate, sp: Setpoint, thrust_ratio: float) -> None:
+        """Ground contact (PX4's land detector, simplified): the setpoint asks to go down (position
+        below the vehicle, or a descent velocity) and either the vehicle does not move or the
+        controller's thrust has fallen well below hover (the ground carries the weight; this also
+        works while the estimated vertical speed still lags the touchdown). A take-off never counts."""
+        if self.behaviour == TAKEOFF:
+            self.ground_time = 0.0
+            return
+        if math.isfinite(sp.z):
+            pushing_down = sp.z - est.z > CONTACT_ERR_M
+        else:
+            pushing_down = math.isfinite(sp.vz) and sp.vz > 0.1
+        slow_xy = math.hypot(est.vx, est.vy) < self.store.get("LNDMC_XY_VEL_MAX")
+        still = abs(est.vz) < self.store.get("LNDMC_Z_VEL_MAX") and slow_xy
+        low_thrust = thrust_ratio < self.store.get("LNDMC_LOW_T_THR") and slow_xy  # False for NaN
+        descending = pushing_down or self.behaviour == LAND  # LAND always commands a descent
+        if (pushing_down and still) or (descending and low_thrust):
+            self.ground_time += dt
+        else:
+            self.ground_time = 0.0
+
+    @property
+    def on_ground_detected(self) -> bool:
+        return self.ground_time >= self.store.get("LNDMC_TRIG_TIME")
+
+
+# --- missions --------------------------------------------------------------------------------------
+class MissionRunner:
+    """Executes a :class:`fc.mission.MissionStore` through a :class:`Navigator`.
+
+    Reports through attributes the commander reads after each step: ``reached`` (list of seq
+    reached this step, for MISSION_ITEM_REACHED), ``gripper`` (+1 release / -1 grab / None),
+    ``finished``, ``landing`` / ``taking_off`` (for landed_state), ``error`` (text or None).
+    """
+
+    def __init__(self, store, nav: Navigator, mission: M.MissionStore):
+        self.store = store
+        self.nav = nav
+        self.mission = mission
+        self.active = False
+        self.finished = False
+        self.reached: list[int] = []
+        self.gripper: float | None = None
+        self.error: str | None = None
+        self.speed_xy = NAN
+        self.frame: M.LocalFrame | None = None
+        self.home_alt = 0.0
+        self._phase = ""
+        self._hold_left = 0.0
+        self._seq = -1
+
+    @property
+    def taking_off(self) -> bool:
+        return self.active and self._phase == "takeoff"
+
+    @property
+    def landing(self) -> bool:
+        return self.active and self._phase == "land"
+
+    def start(self, est: StateEstimate, frame: M.LocalFrame, home_alt_amsl: float, home_z: float,
+              in_air: bool, restart: bool = False) -> None:
+        self.frame = frame
+        self.home_alt = home_alt_amsl
+        self.home_z = home_z
+        self.active = True
+        self.error = None
+        self.reached = []
+        if restart or self.finished:
+            self.mission.current = 0
+        self.finished = False
+        self.speed_xy = NAN
+        self._seq = -1
+        self._begin(self.mission.current, est, in_air)
+
+    def stop(self) -> None:
+        self.active = False
+
+    def jump(self, seq: int, est: StateEstimate, in_air: bool) -> None:
+        if self.active:
+            self.finished = False
+            self._begin(seq, est, in_air)
+
+    def _begin(self, seq: int, est: StateEstimate, in_air: bool) -> None:
+        """Start item ``seq`` (executing DO items at once), or finish."""
+        items = self.mission.items
+        while True:
+            if seq >= len(items):
+                self._finish(est)
+                return
+            it = items[seq]
+            self.mission.current = seq
+            self._seq = seq
+            if seq == 0 and M.is_home_placeholder(it, self.home_alt):
+                seq += 1
+                continue
+            if it.command == M.DO_CHANGE_SPEED:
+                if it.param1 in (0.0, 1.0) and it.param2 > 0:
+                    self.speed_xy = it.param2
+                elif it.param1 in (0.0, 1.0) and it.param2 == -2:
+                    self.speed_xy = NAN  # -2: back to default
+                self.reached.append(seq)
+                seq += 1
+                continue
+            if it.command == M.DO_GRIPPER:
+                self.gripper = 1.0 if int(it.param2) == 0 else -1.0
+                self.reached.append(seq)
+                seq += 1
+                continue
+            break
+        x, y, z = M.item_local_target(it, self.frame, self.home_alt)
+        if not in_air and it.command != M.NAV_TAKEOFF:
+            # PX4: a mission started on the ground takes off (MIS_TAKEOFF_ALT) before its first item
+            alt = self.store.get("MIS_TAKEOFF_ALT")
+            z_to = min(self.home_z - alt, z) if it.command != M.NAV_LAND else self.home_z - alt
+            self._phase = "implicit_takeoff"
+            self.nav.takeoff(est, z_to)
+            return
+        self._start_nav_item(it, x, y, z, est)
+
+    def _start_nav_item(self, it: M.MissionItem, x: float, y: float, z: float, est: StateEstimate) -> None:
+        if it.command == M.NAV_TAKEOFF:
+            self._phase = "takeoff"
+            if est.z <= z + self.store.get("NAV_MC_ALT_RAD"):
+                # already at or above the take-off altitude: the item is done
+                self.nav.hold(est)
+                self._phase = "done"
+            else:
+                self.nav.takeoff(est, z)
+        elif it.command == M.NAV_LAND:
+            if math.isfinite(x) and math.isfinite(y) and math.hypot(x - est.x, y - est.y) > self.store.get("NAV_ACC_RAD"):
+                self._phase = "land_approach"
+                self.nav.goto(est, x, y, NAN, self.speed_xy)
+            else:
+                self._phase = "land"
+                self.nav.land(est, x, y)
+        else:  # WAYPOINT, LOITER_TIME
+            self._phase = "goto"
+            acc = it.param2 if it.command == M.NAV_WAYPOINT else NAN
+            yaw = math.radians(it.param4) if math.isfinite(it.param4) else NAN
+            self._hold_left = it.param1 if math.isfinite(it.param1) and it.param1 > 0 else 0.0
+            self.nav.goto(est, x, y, z, self.speed_xy, yaw, acc)
+
+    def _finish(self, est: StateEstimate) -> None:
+        self.finished = True
+        self.active = False
+        self._phase = ""
+        if self.nav.behaviour not in (LAND, IDLE):
+            self.nav.hold(est, *self._hold_point(est))
+        if self.mission.items:
+            self.mission.current = len(self.mission.items) - 1
+
+    def _hold_point(self, est: StateEstimate) -> tuple:
+        sp = self.nav.sp
+        if finite(sp.x, sp.y, sp.z):
+            return sp.x, sp.y, sp.z
+        return est.x, est.y, est.z
+
+    def update(self, dt: float, est: StateEstimate, in_air: bool, landed: bool) -> None:
+        """Advance after the navigator's step. ``landed``: touchdown was detected this step."""
+        if not self.active:
+            return
+        nav = self.nav
+        items = self.mission.items
+        if self._seq < 0 or self._seq >= len(items):
+            self._finish(est)
+            return
+        it = items[self._seq]
+        ph = self._phase
+        if ph == "implicit_takeoff":
+            if nav.reached:
+                x, y, z = M.item_local_target(it, self.frame, self.home_alt)
+                self._start_nav_item(it, x, y, z, est)
+        elif ph == "takeoff":
+            if nav.reached:
+                self._done(est)
+        elif ph == "done":
+            self._done(est)
+        elif ph == "goto":
+            if nav.reached:
+                if self._hold_left > 0:
+                    self._phase = "loiter"
+                    nav.hold(est, *nav.target)
+                else:
+                    self._done(est)
+        elif ph == "loiter":
+            self._hold_left -= dt
+            if self._hold_left <= 0:
+                self._done(est)
+        elif ph == "land_approach":
+            if nav.reached:
+                self._phase = "land"
+                nav.land(est, *nav.target[:2])
+        elif ph == "land":
+            if landed:
+                self.reached.append(self._seq)
+                self._begin_next_after_land(est)
+
+    def _done(self, est: StateEstimate) -> None:
+        self.reached.append(self._seq)
+        self._begin(self._seq + 1, est, True)
+
+    def _begin_next_after_land(self, est: StateEstimate) -> None:
+        # PX4 ends the mission on landing; any items after a LAND are not flown
+        self.finished = True
+        self.active = False
+        self._phase = ""
+        self.mission.current = len(self.mission.items) - 1
