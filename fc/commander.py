@@ -656,6 +656,9 @@ class Commander:
             self.event(SEV_INFO, "Landing detected")
             nav.idle(est)
             sp = nav.update(0.0, est)
+        # freeze mass adaptation while ground contact is being confirmed: the ground reaction
+        # would otherwise be learnt as a lighter vehicle (PX4 freezes its hover-thrust estimator)
+        self.core.airborne = not self.maybe_landed
         self._auto_disarm(now_us)
         return sp
 

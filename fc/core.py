@@ -17,11 +17,14 @@ import math
 from fc.airframe import Vehicle
 from fc.control import ControlChain
 from fc.estimation import Estimator
-from fc.messages import ActuatorCommand, GpsSample, SensorSample, Setpoint, StateEstimate
+from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ActuatorCommand, GpsSample,
+                         SensorSample, Setpoint, StateEstimate)
 from fc.params import ParamStore
 
 DT_MIN_S = 1e-4  # dt outside [DT_MIN_S, DT_MAX_S] is clamped (a stalled or jittery link)
 DT_MAX_S = 0.02
+SENSOR_TIMEOUT_US = 500_000  # a sensor group not updated for this long (sim time) is unhealthy
+GPS_TIMEOUT_US = 1_000_000
 _isfinite = math.isfinite
 
 
@@ -46,7 +49,10 @@ class FlightCore:
         self.airborne = True
         self.nonfinite = 0  # motor outputs that had to be replaced (must stay 0: the mixer guards)
         self.steps = 0
+        self.gps: GpsSample | None = None  # the last fix received (telemetry: GPS_RAW_INT)
         self._last_us = -1
+        # sim time (us) each sensor group last arrived; -1 = never
+        self._seen_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}
 
     # views of the chain, for logs and telemetry
     @property
@@ -87,11 +93,43 @@ class FlightCore:
             self.dt = dt
         self._last_us = t
         self.sample = sample
+        f = sample.fields_updated
+        seen = self._seen_us
+        if f & FIELDS_ACCEL:
+            seen["accel"] = t
+        if f & FIELDS_GYRO:
+            seen["gyro"] = t
+        if f & FIELDS_MAG:
+            seen["mag"] = t
+        if f & FIELDS_BARO:
+            seen["baro"] = t
         self.est = self.estimator.update(sample, self.dt, self.chain.wrench, self.chain.ctrl.mass_hat)
         return self.est
 
     def update_gps(self, gps: GpsSample) -> None:
+        self.gps = gps
+        if gps.fix_type >= 3:
+            self._seen_us["gps"] = max(self._last_us, 0)
         self.estimator.update_gps(gps)
+
+    @property
+    def healthy(self) -> dict[str, bool]:
+        """Per-sensor health for SYS_STATUS and the arming checks: the group arrived recently (sim
+        time) and the estimate it feeds is valid."""
+        now = self._last_us
+        seen = self._seen_us
+        est = self.est
+
+        def fresh(k: str, timeout: int = SENSOR_TIMEOUT_US) -> bool:
+            return seen[k] >= 0 and now - seen[k] <= timeout
+
+        return {
+            "gyro": fresh("gyro") and est.attitude_valid,
+            "accel": fresh("accel") and est.attitude_valid,
+            "mag": fresh("mag") and est.attitude_valid,
+            "baro": fresh("baro") and est.alt_valid,
+            "gps": fresh("gps", GPS_TIMEOUT_US) and est.pos_valid,
+        }
 
     def control(self, sp: Setpoint, armed: bool) -> ActuatorCommand:
         """One control step on the latest estimate. Returns the reused ActuatorCommand."""
