@@ -240,9 +240,12 @@ class Navigator:
 
     def _land_detector(self, dt: float, est: StateEstimate, sp: Setpoint, thrust_ratio: float) -> None:
         """Ground contact (PX4's land detector, simplified): the setpoint asks to go down (position
-        below the vehicle, or a descent velocity) and either the vehicle does not move or the
-        controller's thrust has fallen well below hover (the ground carries the weight; this also
-        works while the estimated vertical speed still lags the touchdown). A take-off never counts."""
+        below the vehicle, a descent velocity, or LAND) AND the controller's thrust has fallen well
+        below hover (the ground carries the weight). Low thrust is required in every case, as in
+        PX4: a vehicle that hovers 'still' while its setpoint is below it is merely starting a
+        descent (a false landing here idled the motors in the air). Horizontal speed must be low.
+        This also works while the estimated vertical speed still lags the touchdown. A take-off
+        never counts."""
         if self.behaviour == TAKEOFF:
             self.ground_time = 0.0
             return
@@ -251,10 +254,9 @@ class Navigator:
         else:
             pushing_down = math.isfinite(sp.vz) and sp.vz > 0.1
         slow_xy = math.hypot(est.vx, est.vy) < self.store.get("LNDMC_XY_VEL_MAX")
-        still = abs(est.vz) < self.store.get("LNDMC_Z_VEL_MAX") and slow_xy
         low_thrust = thrust_ratio < self.store.get("LNDMC_LOW_T_THR") and slow_xy  # False for NaN
         descending = pushing_down or self.behaviour == LAND  # LAND always commands a descent
-        if (pushing_down and still) or (descending and low_thrust):
+        if descending and low_thrust:
             self.ground_time += dt
         else:
             self.ground_time = 0.0

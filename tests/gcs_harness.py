@@ -21,8 +21,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fc.airframe import G, Vehicle  # noqa: E402
 from fc.commander import Commander  # noqa: E402
-from fc.messages import GpsSample, StateEstimate  # noqa: E402
+from fc.messages import GpsSample, StateEstimate, Wrench  # noqa: E402
 from fc.mission import LocalFrame  # noqa: E402
 from fc.nav_params import PARAMS as NAV_PARAMS  # noqa: E402
 from fc.params import ParamDef, ParamStore  # noqa: E402
@@ -45,7 +46,9 @@ class _Estimator:  # the attributes origin_of() reads from fc.estimation.Estimat
 
 
 class KinematicCore:
-    """Duck-typed FlightCore: .est, .estimator (origin), .gps, .healthy, .mass_hat."""
+    """Duck-typed FlightCore: .est, .estimator (origin), .gps, .healthy, .mass_hat, .vehicle and
+    .wrench (thrust: hover in the air, 20 % of hover once the ground carries the weight, as the
+    real controller's thrust falls at touchdown; the land detector needs it)."""
 
     def __init__(self, store, mass: float = 0.486, payload_kg: float = 0.0, tau_mass_s: float = 1.5,
                  valid_after_s: float = 0.0):
@@ -63,6 +66,9 @@ class KinematicCore:
         self.valid_after_us = int(valid_after_s * 1e6)
         self.gripper_seen = 0.0
         self.t_us = 0
+        self.vehicle = Vehicle(mass=mass)
+        self.wrench = Wrench()
+        self.airborne = True  # set by the commander (mass adaptation gate)
 
     def step(self, now_us: int, sp, armed: bool, gripper: float) -> StateEstimate:
         e = self.est
@@ -109,10 +115,13 @@ class KinematicCore:
         e.x += e.vx * dt
         e.y += e.vy * dt
         e.z += e.vz * dt
+        on_ground = e.z >= 0.0
         if e.z > 0.0:  # the ground
             e.z = 0.0
             e.vz = 0.0
             e.vx = e.vy = 0.0
+        hover = self.true_mass * G
+        self.wrench.thrust = (0.2 * hover if on_ground else hover) if flying else 0.0
         lat, lon, alt = self.frame.to_global(e.x, e.y, e.z)
         g = self.gps
         g.time_us, g.lat_deg, g.lon_deg, g.alt_m = now_us, lat, lon, alt
