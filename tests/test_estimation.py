@@ -699,3 +699,23 @@ def test_per_step_cost_smoke():
             up(s, DT, w, 0.486)
         best = min(best, (time.perf_counter() - t0) / (len(samples) - 2000))
     assert best < 50e-6
+
+
+def test_altitude_observer_recovers_from_a_lost_velocity():
+    """A touchdown whose deceleration the IMU clipped leaves the observer believing it still falls
+    at 3 m/s while the baro says it stopped. With the noise gains alone (beta 0.022 m/s^2) that
+    takes minutes to unwind -- it once flew a vehicle away. The recovery monitor switches to the
+    fast gains and the estimate is back within seconds; then the noise gains return."""
+    est, _ = make()
+    e, k = _hover_until(est, 1.0, z_up=0.0)
+    assert est.z_recoveries == 0
+    est.sto_z.x2 -= 3.0  # believed vertical speed 3 m/s downward
+    t0 = k * DT
+    worst_late = 0.0
+    while k * DT < t0 + 6.0:
+        e, k = _hover_until(est, (k + 1) * DT, k0=k)
+        if k * DT > t0 + 3.0:
+            worst_late = max(worst_late, abs(e.z), abs(e.vz))
+    assert est.z_recoveries >= 1
+    assert worst_late < 0.05, worst_late
+    assert not est.z_fast, "the noise gains must come back once the estimate has recovered"

@@ -98,6 +98,7 @@ STILL_RATE2 = 0.03 ** 2  # (rad/s)^2: filtered |rate - bias| above this = moving
 STILL_CHUNK_S = 0.1  # s: still samples are committed in chunks, one chunk late
 BARO_ZERO_MAX_S = 5.0  # the baro zero is refined at most this long after alignment
 ZBIAS_MAX = 1.0  # m/s^2, clamp of the learnt vertical accel bias
+Z_E_TAU_S = 0.3  # s, low-pass of the altitude innovation for the recovery monitor
 MAG_MIN_H2 = 1e-6  # G^2: below this horizontal field the heading is undefined
 AID_MIN_FIXES = 10  # GPS fixes after a (re)start of the horizontal filter before tilt aiding
 ORIGIN_FIXES = 20  # the local origin is the mean of up to this many still fixes
@@ -126,6 +127,10 @@ PARAMS: list[ParamDef] = [
     _f("STO_Z_ALPHA", 0.212, 0.0, 20.0, "m^0.5/s",
        "Altitude super-twisting observer alpha (accel input: f+ = 0.02 m/s^2 -> 1.5 sqrt(f+))"),
     _f("STO_Z_BETA", 0.022, 0.0, 50.0, "m/s^2", "Altitude super-twisting observer beta (1.1 f+)"),
+    _f("STO_Z_E_FAST", 0.3, 0.05, 10.0, "m",
+       "Altitude observer recovery: low-passed innovation beyond this switches to the fast gains"),
+    _f("STO_Z_F_FAST", 4.0, 0.1, 100.0, "m/s^2",
+       "Altitude observer recovery gains: f+ of the fast mode (alpha 1.5 sqrt(f+), beta 1.1 f+)"),
     _f("STO_Z_BIAS_K", 0.1, 0.0, 2.0, "1/s",
        "Vertical accel bias learning rate (integral of the beta injection; 0 = off; accel input only)"),
     _f("STO_Z_MODE", 0.0, 0.0, 1.0, "",
@@ -185,6 +190,9 @@ class Estimator:
         self._inv_2d = 1.0 / (2.0 * v.d)
         self._motor_tau = v.motor_tau
         self.sto_z = SuperTwistingObserver(0.0, 0.0)
+        self.z_fast = False  # altitude observer in recovery (fast gains)
+        self.z_recoveries = 0  # times the recovery mode was entered
+        self._z_elp = 0.0  # low-passed altitude innovation, m
         self.sto_roll = SuperTwistingObserver(0.0, 0.0, wrap=True)
         self.sto_pitch = SuperTwistingObserver(0.0, 0.0)
         self.sto_yaw = SuperTwistingObserver(0.0, 0.0, wrap=True)
@@ -220,6 +228,12 @@ class Estimator:
         else:
             self.sto_z.set_gains(p["STO_Z_ALPHA"], p["STO_Z_BETA"])
             self._zb_k = p["STO_Z_BIAS_K"]
+        self._z_gains = (self.sto_z.alpha, self.sto_z.beta)
+        ff = p["STO_Z_F_FAST"]
+        self._z_gains_fast = (1.5 * math.sqrt(ff), 1.1 * ff)
+        self._z_e_fast = p["STO_Z_E_FAST"]
+        if self.z_fast:
+            self.sto_z.set_gains(*self._z_gains_fast)
         self.sto_roll.set_gains(p["STO_A_ALPHA"], p["STO_A_BETA"])
         self.sto_pitch.set_gains(p["STO_A_ALPHA"], p["STO_A_BETA"])
         self.sto_yaw.set_gains(p["STO_Y_ALPHA"], p["STO_Y_BETA"])
@@ -265,6 +279,10 @@ class Estimator:
         self._pending = None
         self._chunk_end = 0.0
         self._zb = 0.0
+        self._z_elp = 0.0
+        if self.z_fast:
+            self.z_fast = False
+            self.sto_z.set_gains(*self._z_gains)
         self.sto_z.reset()
         self.sto_roll.reset()
         self.sto_pitch.reset()
@@ -558,7 +576,23 @@ class Estimator:
                     c[5] += 1.0
                 hold = t - self._t_baro
                 self._t_baro = self._t_baro_ok = t
-                z.correct(pa - self._baro0, dt if hold < dt else (0.1 if hold > 0.1 else hold))
+                hold = dt if hold < dt else (0.1 if hold > 0.1 else hold)
+                e_z = z.correct(pa - self._baro0, hold)
+                # recovery monitor: a low-passed innovation (tau Z_E_TAU_S, so baro noise alone
+                # stays far below the threshold) beyond STO_Z_E_FAST means the observer has lost
+                # the altitude (a clipped touchdown, a baro step, a false bias): with the noise
+                # gains (beta ~ 0.02 m/s^2) it would need minutes to come back. Fast gains until
+                # the error is small again; bias learning frozen meanwhile.
+                el = self._z_elp = self._z_elp + (e_z - self._z_elp) * (hold / (Z_E_TAU_S + hold))
+                ael = el if el > 0.0 else -el
+                if not self.z_fast and ael > self._z_e_fast:
+                    self.z_fast = True
+                    self.z_recoveries += 1
+                    z.set_gains(*self._z_gains_fast)
+                    z.correct(pa - self._baro0, hold)
+                elif self.z_fast and ael < 0.2 * self._z_e_fast:
+                    self.z_fast = False
+                    z.set_gains(*self._z_gains)
             else:
                 self.rejected += 1
         # the previous wrench through the motor lag: what the rotors actually produce now
@@ -581,7 +615,7 @@ class Estimator:
             z.hold -= dt
             z1 = z.x1 + (z.x2 + z.v1) * dt
             z.x2 += (f + z.v2) * dt
-            if self._zb_k > 0.0:
+            if self._zb_k > 0.0 and not self.z_fast:
                 zb = self._zb - self._zb_k * z.v2 * dt
                 self._zb = ZBIAS_MAX if zb > ZBIAS_MAX else (-ZBIAS_MAX if zb < -ZBIAS_MAX else zb)
         else:
