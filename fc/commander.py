@@ -656,9 +656,10 @@ class Commander:
             self.event(SEV_INFO, "Landing detected")
             nav.idle(est)
             sp = nav.update(0.0, est)
-        # freeze mass adaptation while ground contact is being confirmed: the ground reaction
-        # would otherwise be learnt as a lighter vehicle (PX4 freezes its hover-thrust estimator)
-        self.core.airborne = not self.maybe_landed
+        # freeze mass adaptation during a landing descent and while ground contact is being
+        # confirmed: the ground reaction would otherwise be learnt as a lighter vehicle (PX4
+        # freezes its hover-thrust estimator likewise); the mass learnt in flight is kept
+        self.core.airborne = not (self.maybe_landed or nav.behaviour == LAND)
         self._auto_disarm(now_us)
         return sp
 
