@@ -48,6 +48,19 @@ def inprocess_speed(repeat: int, seconds: float = 20.0) -> float:
     return statistics.median(rates)
 
 
+def mavsdk_latency(repeat: int) -> dict:
+    """MAVSDK action and arm-visibility times at --speed 1, in a subprocess with a hard timeout
+    (MAVSDK can block inside its C library)."""
+    import subprocess
+
+    try:
+        r = subprocess.run([sys.executable, "-m", "bench.mavsdk_latency", "--repeat", str(repeat)],
+                           capture_output=True, text=True, timeout=120 + 30 * repeat, cwd=ROOT)
+        return json.loads(r.stdout.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, ValueError, IndexError) as exc:
+        return {"error": f"mavsdk latency run failed: {type(exc).__name__}"}
+
+
 def fmt(v) -> str:
     if v is None:
         return "-"
@@ -63,8 +76,9 @@ def print_table(results: dict) -> None:
             m = row[ctrl]
             print(f"{name:<15} {ctrl:<5} " + " ".join(f"{fmt(m[c]):>13}" for c in COLUMNS))
     print()
-    for k, v in results["loop"].items():
-        print(f"{k:<28} {fmt(v) if isinstance(v, (int, float)) else v}")
+    for section in ("loop", "gcs"):
+        for k, v in results.get(section, {}).items():
+            print(f"{k:<32} {fmt(v) if isinstance(v, (int, float)) else v}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             sitl = None
         if sitl is not None:
             loop.update(sitl.measure(repeat=args.repeat, inprocess=loop["inprocess_steps_per_s"]))
+        results["gcs"] = mavsdk_latency(args.repeat)
     results["meta"] = {"python": sys.version.split()[0], "wall_s": round(time.time() - t0, 1),
                        "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
