@@ -8,10 +8,19 @@
   HIL_ACTUATOR_CONTROLS sent (the median run's).
 - ``rt_lateness_us_p50`` / ``rt_lateness_us_p99`` / ``rt_missed_pct``: ``--realtime`` at 500 Hz for 10 s.
 - ``logging_overhead_pct``: lockstep steps/s without logging vs. with ``--log-dir``, same runs.
+- ``lockstep_cpu``: where the lockstep runs put the two processes. By default (``cpu="auto"``) both
+  on one CPU (the lowest this process may use), as ``taskset -c N`` would (docs/SITL.md
+  "Performance"): lockstep is strictly serial, so one CPU loses no parallelism, and on this kind of
+  VM a wake-up across CPUs costs more than the whole step. ``lockstep_steps_per_s_unpinned`` is the
+  same flight left to the scheduler (median of ``repeat`` runs), ``lockstep_pinning_gain`` the ratio.
+
+    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N]
 """
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import statistics
 import tempfile
 from pathlib import Path
@@ -34,13 +43,42 @@ def _take_off(stack: SitlStack) -> None:
         v.close()
 
 
-def _lockstep_run(duration_s: float, log: bool) -> dict:
+def pick_cpu(cpu) -> int | None:
+    """``"auto"`` -> the lowest CPU this process may run on; ``None`` / ``"none"`` -> None (no
+    pinning); a number -> that CPU."""
+    if cpu is None or cpu == "none":
+        return None
+    allowed = os.sched_getaffinity(0)
+    if cpu == "auto":
+        return min(allowed)
+    if int(cpu) not in allowed:
+        raise ValueError(f"CPU {cpu} is not one this process may use ({sorted(allowed)})")
+    return int(cpu)
+
+
+def pin(pid: int, cpu: int) -> None:
+    """Every thread of process ``pid`` onto ``cpu`` (what ``taskset -a -p -c CPU PID`` does)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, {cpu})
+        except OSError:  # the thread has ended
+            pass
+
+
+def _lockstep_run(duration_s: float, log: bool, cpu: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "stats.json"
         args = ["--quiet", "--stats-file", str(stats)]
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args,
                           sim_args=["--quiet"], log_dir=str(Path(tmp) / "logs") if log else None)
         with stack:
+            if cpu is not None:
+                for p in stack.procs:
+                    pin(p.pid, cpu)
             _take_off(stack)
             stack.wait_sim(timeout_s=duration_s * 2 + 60)
         return json.loads(stats.read_text())
@@ -57,9 +95,11 @@ def _realtime_run(duration_s: float) -> dict:
         return json.loads(stats.read_text())
 
 
-def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float = 60.0) -> dict:
-    plain = [_lockstep_run(duration_s, log=False) for _ in range(repeat)]
-    logged = [_lockstep_run(duration_s, log=True) for _ in range(repeat)]
+def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float = 60.0,
+            cpu="auto", unpinned: bool = True) -> dict:
+    core = pick_cpu(cpu)
+    plain = [_lockstep_run(duration_s, log=False, cpu=core) for _ in range(repeat)]
+    logged = [_lockstep_run(duration_s, log=True, cpu=core) for _ in range(repeat)]
     sps = [s["steps_per_s"] for s in plain]
     sps_log = [s["steps_per_s"] for s in logged]
     med = statistics.median(sps)
@@ -71,14 +111,34 @@ def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float =
         "logging_overhead_pct": round(100.0 * (1.0 - statistics.median(sps_log) / med), 2),
         "latency_us_p50": mid["latency_us"]["p50"],
         "latency_us_p99": mid["latency_us"]["p99"],
+        "latency_incl_sendto_us_p50": mid["latency_incl_sendto_us"]["p50"],
         "rt_lateness_us_p50": rt["lateness_us"]["p50"],
         "rt_lateness_us_p99": rt["lateness_us"]["p99"],
         "rt_missed_pct": round(rt["missed_pct"], 3),
+        "lockstep_cpu": "unpinned" if core is None else f"both on CPU {core}",
     }
+    if core is not None and unpinned:
+        free = statistics.median(_lockstep_run(duration_s, log=False)["steps_per_s"] for _ in range(repeat))
+        out["lockstep_steps_per_s_unpinned"] = round(free)
+        out["lockstep_pinning_gain"] = round(med / free, 2) if free else None
     if inprocess:
         out["lockstep_vs_inprocess"] = round(med / inprocess, 3)
     return out
 
 
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurement
+    ap = argparse.ArgumentParser(prog="python -m bench.sitl", description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=1, help="runs per figure (median); default 1")
+    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per lockstep run")
+    ap.add_argument("--cpu", default="auto", help="auto (default): both processes on one CPU; none; or a CPU number")
+    a = ap.parse_args(argv)
+    if a.repeat < 1 or a.duration <= 0:
+        ap.error("--repeat and --duration must be positive")
+    if a.cpu not in ("auto", "none") and not a.cpu.isdigit():
+        ap.error("--cpu must be auto, none or a CPU number")
+    print(json.dumps(measure(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu), indent=1))
+    return 0
+
+
 if __name__ == "__main__":  # pragma: no cover
-    print(json.dumps(measure(repeat=1), indent=1))
+    raise SystemExit(main())

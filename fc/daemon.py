@@ -1,6 +1,8 @@
 """`fc --sitl`: the flight-controller daemon. ONE non-blocking event loop over the HIL socket, the
-ground-station socket(s) and a signal wake-up socket (``select``); nothing in it ever blocks on a
-ground station.
+ground-station socket(s) and a signal wake-up socket (one ``poll`` object; ``select`` for the
+real-time timer's microsecond timeouts); nothing in it ever blocks on a ground station. In lockstep
+the HIL socket is read first (the next sample is nearly always waiting) and every socket is polled
+at least every SWEEP_S of wall time and whenever the HIL socket is empty (docs/SITL.md).
 
 Lockstep (default), PX4's SimulatorMavlink contract::
 
@@ -51,7 +53,13 @@ _TRUTH = hil.MSG_HIL_STATE_QUATERNION
 _HB = hil.MSG_HEARTBEAT
 
 RING = 1 << 14  # latency / lateness samples kept (the most recent)
-SPIN_S = 0.0003  # realtime: busy-wait this tail before each deadline (select wakes up late)
+SPIN_S = 0.0003  # realtime: busy-wait this tail before each deadline (poll wakes up late)
+HOUSEKEEPING_S = 0.5  # lockstep: link service / heartbeat / messages at least this often (wall time)
+SWEEP_S = 0.002  # lockstep: ground-station sockets polled at least this often (wall time) while stepping
+_perf_ns = time.perf_counter_ns
+_monotonic = time.monotonic
+_FastSensor = hil.FastSensor
+_msg_to_sensor = hil.msg_to_sensor
 
 
 @dataclass
@@ -74,13 +82,12 @@ class Ring:
     def __init__(self, n: int = RING):
         self.a = array("q", bytes(8 * n))
         self.n = n
-        self.i = 0
-        self.count = 0
+        self.count = 0  # samples added; the next goes to count % n
 
     def add(self, v: int) -> None:
-        self.a[self.i] = v
-        self.i = (self.i + 1) % self.n
-        self.count += 1
+        c = self.count
+        self.a[c % self.n] = v
+        self.count = c + 1
 
     def values(self) -> list[int]:
         k = min(self.count, self.n)
@@ -157,6 +164,9 @@ class Daemon:
         self._t_last_ns = 0
         self._last_sensor_wall = 0.0
         self._warned_stale = False
+        self._poller = None
+        self._poll_fds: tuple = ()
+        self._link_fd = -1
 
     def _hook_log(self) -> None:
         """Flight-log events: every STATUSTEXT the GCS link sends (commander events) and every
@@ -209,22 +219,26 @@ class Daemon:
             sp = commander.update(t, est)
             cmd = core.control(sp, commander.armed)
             cmd.gripper = commander.gripper  # HIL channel 8 (the simulator latches it)
-            msg = hil.cmd_to_msg(cmd, self.lockstep)
             fb = self._fallback
             fb.armed = cmd.armed
             fb.u[:] = cmd.u
         except Exception as exc:  # never die on input: answer with the previous motor command
             self._fault("sensor step", exc)
-            fb = self._fallback
-            fb.time_us = t
-            fb.gripper = 0.0
-            msg = hil.cmd_to_msg(fb, self.lockstep)
-        buf = link.pack(msg)
-        t_send = time.perf_counter_ns()  # the reply is complete and handed to the kernel now
+            cmd = self._fallback
+            cmd.time_us = t
+            cmd.gripper = 0.0
+        buf = link.codec.encode_controls(cmd, self.lockstep)  # == pack(cmd_to_msg(cmd)), byte for byte
+        pc = _perf_ns
+        t_send = pc()  # the reply is complete and handed to the kernel now
         link.send_bytes(buf)
-        t_sent = time.perf_counter_ns()
-        self.latency.add(t_send - t_rx_ns)
-        self.latency_send.add(t_sent - t_rx_ns)
+        t_sent = pc()
+        lat, lat_s = self.latency, self.latency_send  # Ring.add, written out (every step)
+        c = lat.count
+        lat.a[c % lat.n] = t_send - t_rx_ns
+        lat.count = c + 1
+        c = lat_s.count
+        lat_s.a[c % lat_s.n] = t_sent - t_rx_ns
+        lat_s.count = c + 1
         self._last_reply = buf
         self.last_t = t
         self.now_us = t
@@ -259,8 +273,8 @@ class Daemon:
         if self.last_t < 0:
             self.say(f"simulator connected: first HIL_SENSOR at time_usec {t} "
                      f"({'lockstep' if self.lockstep else f'real time, {self.cfg.rate_hz:g} Hz timer'})")
-        self._last_sensor_wall = time.monotonic()
-        hil.msg_to_sensor(m, self._sample)
+        self._last_sensor_wall = _monotonic()
+        _msg_to_sensor(m, self._sample)
         if self.lockstep:
             self._step(self._sample, t_rx)
         else:
@@ -268,8 +282,17 @@ class Daemon:
             self._new_sample = True
             self._sample_rx_ns = t_rx
 
-    def _on_hil(self) -> None:
-        for t_rx, m in self.link.recv():
+    def _on_hil(self, limit: int = 0) -> int:
+        """Handle what the HIL socket has (at most ``limit`` datagrams, 0 = all); the number of
+        messages."""
+        msgs = self.link.recv(limit)
+        for t_rx, m in msgs:
+            if m.__class__ is _FastSensor:  # the step's sample, from the codec's fast path
+                try:
+                    self._on_sensor(t_rx, m)
+                except Exception as exc:
+                    self._fault(f"HIL message {_SENSOR}", exc)
+                continue
             mid = -1
             try:
                 mid = m.get_msgId()
@@ -284,6 +307,7 @@ class Daemon:
                     self.sim_heartbeats += 1
             except Exception as exc:
                 self._fault(f"HIL message {mid}", exc)
+        return len(msgs)
 
     # -- heartbeat to the simulator ----------------------------------------------------------------
     def _heartbeat(self) -> None:
@@ -293,7 +317,10 @@ class Daemon:
             self._fault("heartbeat", exc)
 
     # -- loop --------------------------------------------------------------------------------------
-    def _rlist(self) -> list:
+    # One poll object over the HIL socket, the GCS socket(s) and the signal wake-up socket, built
+    # once and rebuilt only when a socket changes (TCP reconnect): a wake-up costs one poll() and
+    # one recv of the datagram that is known to be there (no fd lists, no EAGAIN reads).
+    def _fds(self) -> tuple:
         fds = []
         fd = self.link.fileno()
         if fd >= 0:
@@ -305,27 +332,56 @@ class Daemon:
         else:
             fds.extend(x for x in g if x >= 0)
         fds.append(self.stop.fileno())
-        return fds
+        return tuple(fds)
 
-    def _io(self, timeout: float) -> None:
-        """One select over every socket, then handle what is readable (HIL first)."""
-        link = self.link
-        link_fd = link.fileno()
+    def _rebuild_poller(self) -> None:
+        fds = self._fds()
+        if fds == self._poll_fds:
+            return
+        p = select.poll()
+        for fd in fds:
+            p.register(fd, select.POLLIN)
+        self._poller = p
+        self._poll_fds = fds
+        self._link_fd = self.link.fileno()
+
+    def _io(self, timeout: float, hil_limit: int = 0) -> None:
+        """One poll over every socket (timeout rounded up to whole ms), then handle what is
+        readable (HIL first; at most ``hil_limit`` datagrams, 0 = drain)."""
         try:
-            r, _, _ = select.select(self._rlist(), [], [], timeout if timeout > 0 else 0)
+            ev = self._poller.poll(int(timeout * 1000.0 + 0.999) if timeout > 0 else 0)
         except (InterruptedError, ValueError, OSError):
-            r = ()
-        if link_fd >= 0 and link_fd in r:
-            self._on_hil()
-        others = [x for x in r if x != link_fd]
-        if others:
-            if self.stop.fileno() in others:
+            return
+        if ev:
+            self._ready([fd for fd, _ in ev], hil_limit)
+
+    def _io_select(self, timeout: float) -> None:
+        """The same with ``select`` (microsecond timeouts, for the real-time timer)."""
+        try:
+            r, _, _ = select.select(self._poll_fds, (), (), timeout if timeout > 0 else 0)
+        except (InterruptedError, ValueError, OSError):
+            return
+        if r:
+            self._ready(r, 0)
+
+    def _ready(self, fds: list, hil_limit: int) -> None:
+        link_fd = self._link_fd
+        if link_fd in fds:
+            self._on_hil(hil_limit)
+            if len(fds) == 1:
+                return
+        stop_fd = self.stop.fileno()
+        gcs_ready = False
+        for fd in fds:
+            if fd == stop_fd:
                 self.stop.drain()
-            if len(others) > 1 or self.stop.fileno() not in others:
-                try:
-                    self.gcs.poll(self.now_us)
-                except Exception as exc:
-                    self._fault("gcs poll", exc)
+            elif fd != link_fd:
+                gcs_ready = True
+        if gcs_ready:
+            try:
+                self.gcs.poll(self.now_us)
+            except Exception as exc:
+                self._fault("gcs poll", exc)
 
     def _housekeeping(self, now: float) -> float:
         """Heartbeat (1 Hz wall), link service, waiting / silence messages. Returns the next due time."""
@@ -351,6 +407,7 @@ class Daemon:
             self._next_status = now + self.cfg.status_every_s
             if self.steps:
                 self._status_line()
+        self._rebuild_poller()  # a TCP (re)connect or drop changes the HIL socket
         return min(self._next_hb, self._next_wait_msg, self._next_status)
 
     def _status_line(self) -> None:
@@ -368,6 +425,7 @@ class Daemon:
         gcs_txt = ", ".join(str(e) for e in self.cfg.gcs) or "none"
         self.say(f"SITL {'lockstep' if self.lockstep else 'real time'}; simulator {self.cfg.sim}; "
                  f"ground stations {gcs_txt}")
+        self._rebuild_poller()
         self._heartbeat()  # PX4: a HEARTBEAT first, so the simulator starts sending
         self._wall0_ns = time.perf_counter_ns()
         try:
@@ -380,11 +438,36 @@ class Daemon:
         return 0
 
     def _loop_lockstep(self) -> None:
-        stop = self.stop
+        """Lockstep event loop. The simulator's next sample is nearly always waiting when a step
+        is done (it ran while this process was sending the reply), so the HIL socket is read first,
+        without a poll; a poll over every socket (ground stations, the signal wake-up) runs at
+        least every SWEEP_S of wall time, and it is where the loop blocks when the HIL socket is
+        empty. Housekeeping runs when due (at least every HOUSEKEEPING_S) or on link news (TCP
+        connect / drop)."""
+        stop, link = self.stop, self.link
+        mono = _monotonic
+        on_hil = self._on_hil
+        due = 0.0  # housekeeping
+        sweep = 0.0  # next poll over every socket while the HIL socket keeps us busy
+        poll = None
+        link_fd = -1
         while not stop.set:
-            now = time.monotonic()
-            due = self._housekeeping(now)
-            self._io(min(due - now, 0.5))
+            now = mono()
+            if now >= due or link.events:
+                due = min(self._housekeeping(now), now + HOUSEKEEPING_S)
+                poll, link_fd = self._poller.poll, self._link_fd  # housekeeping may rebuild them
+            if now < sweep and link_fd >= 0 and on_hil(1):
+                continue  # a datagram from the simulator was there and is handled
+            try:  # (blocks until something is readable; returns at once if something is)
+                ev = poll(int((due - now) * 1000.0 + 0.999) if due > now else 0)
+            except (InterruptedError, ValueError, OSError):
+                continue
+            sweep = mono() + SWEEP_S
+            if ev:
+                if len(ev) == 1 and ev[0][0] == link_fd:
+                    on_hil(1)
+                else:
+                    self._ready([fd for fd, _ in ev], 1)
 
     def _loop_realtime(self) -> None:
         stop = self.stop
@@ -398,7 +481,7 @@ class Daemon:
             if rem > spin_ns:
                 now = time.monotonic()
                 due = self._housekeeping(now)
-                self._io(min((rem - spin_ns) * 1e-9, due - now, 0.5))
+                self._io_select(min((rem - spin_ns) * 1e-9, due - now, 0.5))
                 continue
             while pc() < deadline:  # short spin tail
                 pass

@@ -37,6 +37,7 @@ SPEC_TRUTH_HEADER = ("t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw
 _ACT = hil.MSG_HIL_ACTUATOR_CONTROLS
 _HB = hil.MSG_HEARTBEAT
 _CMD_LONG = hil.mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+_FastAct = hil.FastActuatorControls
 
 
 @dataclass
@@ -117,6 +118,9 @@ class Bridge:
         self._status_sim_us = 0
         self._sensor_buf = b""
         self._sensor_time_us = -1
+        self._poller = None
+        self._poll_link_fd = -2
+        self._poll_gen = -1  # link.generation when the poller was last checked against the sockets
 
     # -- output ----------------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -141,7 +145,7 @@ class Bridge:
         if gps is not None:
             link.send(hil.gps_to_msg(gps))
             self.gps_sent += 1
-        buf = link.pack(hil.sensor_to_msg(sample))
+        buf = link.codec.encode_sensor(sample)  # == pack(sensor_to_msg(sample)), byte for byte
         self._sensor_buf = buf
         self._sensor_time_us = sample.time_us
         link.send_bytes(buf)
@@ -165,7 +169,7 @@ class Bridge:
             self.say(f"ground truth (HIL_STATE_QUATERNION) every {self.truth_period_us} us on request")
 
     # -- waiting for the fc --------------------------------------------------------------------
-    def _fds(self) -> list:
+    def _fds(self) -> tuple:
         fds = []
         fd = self.link.fileno()
         if fd >= 0:
@@ -173,13 +177,43 @@ class Bridge:
         lfd = getattr(self.link, "listen_fileno", None)
         if lfd is not None:
             lfd = lfd()
-            if lfd >= 0 and self.link.conn is None:
-                fds.append(lfd)
+            if lfd >= 0:
+                fds.append(lfd)  # TCP: a (second) fc connecting is handled by link.service()
         if self.stop is not None and hasattr(self.stop, "fileno"):
             fds.append(self.stop.fileno())
-        return fds
+        return tuple(fds)
+
+    def _poll(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for any socket (one poll object, rebuilt only when the sockets
+        change). True when the HIL socket is readable. Also serves the listener and the stop flag."""
+        link_fd = self.link.fileno()
+        if link_fd != self._poll_link_fd or self._poller is None:
+            fds = self._fds()
+            p = select.poll()
+            for fd in fds:
+                p.register(fd, select.POLLIN)
+            self._poller, self._poll_link_fd = p, link_fd
+        self._poll_gen = self.link.generation
+        try:
+            ev = self._poller.poll(int(timeout * 1000.0 + 0.999) if timeout > 0 else 0)
+        except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
+            return False
+        return self._poll_events(ev)
+
+    def _poll_events(self, ev) -> bool:
+        hil_ready = False
+        link_fd = self._poll_link_fd
+        for fd, _ in ev:
+            if fd == link_fd:
+                hil_ready = True
+            elif self.stop is not None and hasattr(self.stop, "fileno") and fd == self.stop.fileno():
+                self.stop.drain()
+            else:
+                self.link.service()
+        return hil_ready
 
     def _select(self, timeout: float) -> None:
+        """Wait with microsecond resolution (the real-time loop's timer)."""
         try:
             r, _, _ = select.select(self._fds(), [], [], max(0.0, timeout))
         except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
@@ -209,24 +243,35 @@ class Bridge:
 
     def _wait_reply(self, want_us: int):
         """Lockstep: the HIL_ACTUATOR_CONTROLS echoing ``want_us`` -> ActuatorCommand, or None if
-        stopped. Resends the sample after ``reply_timeout_s`` without an answer."""
+        stopped. Resends the sample after ``reply_timeout_s`` without an answer.
+
+        The hot path is one poll (it returns at once when the reply is already there) and one recv
+        of the one datagram it announced; the clock, the link's news, the resend timer and the
+        status line are looked at only when that did not bring the reply."""
         link = self.link
+        cmd = self.cmd
         timeout = self.cfg.reply_timeout_s
-        gen = link.generation
-        resend_at = time.monotonic() + timeout
+        gen = link.generation  # a new fc adopted while waiting (UDP takeover, TCP reconnect) is started off
+        mono = time.monotonic
+        resend_at = mono() + timeout
+        fd = self._poll_link_fd
+        if fd >= 0 and gen == self._poll_gen and not link.events:  # the sockets did not change
+            try:
+                ev = self._poller.poll(int(min(timeout, 0.5) * 1000.0 + 0.999))
+            except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
+                ev = ()
+            if len(ev) == 1 and ev[0][0] == fd:
+                for _t, m in link.recv(1):
+                    if m.__class__ is _FastAct and m.time_usec == want_us:
+                        return hil.msg_to_cmd(m, cmd)
+                    self._not_the_reply(m, want_us)
+            elif ev:
+                self._poll_events(ev)
         misses = 0
         while True:
-            for _t, m in link.recv():
-                mid = m.get_msgId()
-                if mid == _ACT:
-                    if m.time_usec == want_us:
-                        return hil.msg_to_cmd(m, self.cmd)
-                    self.stale += 1
-                elif mid != _HB:
-                    self._handle_other(m)
             if self._stopped():
                 return None
-            now = time.monotonic()
+            now = mono()
             if link.generation != gen:  # a new fc (UDP takeover / TCP reconnect): start it off
                 self._events()
                 gen = link.generation
@@ -247,9 +292,22 @@ class Bridge:
                 resend_at = now + timeout
             if now >= self._status_t + self.cfg.status_every_s:
                 self._status()
-            link.service()
-            self._events()
-            self._select(min(resend_at - now, 0.5))
+            if link.events:
+                self._events()
+            if not link.connected:
+                link.service()
+            if self._poll(min(resend_at - now, 0.5)):
+                for _t, m in link.recv(1):
+                    if m.get_msgId() == _ACT and m.time_usec == want_us:
+                        return hil.msg_to_cmd(m, cmd)
+                    self._not_the_reply(m, want_us)
+
+    def _not_the_reply(self, m, want_us: int) -> None:
+        mid = m.get_msgId()
+        if mid == _ACT:
+            self.stale += 1  # an answer to another sample (time_usec != want_us)
+        elif mid != _HB:
+            self._handle_other(m)
 
     # -- status ----------------------------------------------------------------------------------
     def _status(self, final: bool = False) -> None:

@@ -211,7 +211,7 @@ def test_truth_projection_matches_the_simulated_gps():
 
 # -- codec: pymavlink byte identity, robustness ------------------------------------------------
 def test_codec_is_pymavlink_byte_for_byte():
-    """No fast path: what Codec.pack emits is exactly pymavlink's MAVLink.send output."""
+    """What Codec.pack emits is exactly pymavlink's MAVLink.send output."""
     f = io.BytesIO()
     ref = mavlink.MAVLink(f, 1, 51)
     ours = hil.Codec(1, 51)
@@ -256,13 +256,271 @@ def test_codec_garbage_truncation_crc_never_raise():
 
 
 def test_codec_speed_is_fine():
-    """pymavlink is fast enough (no hand-written fast path): < 50 us per HIL_SENSOR pack + parse."""
+    """pymavlink alone is fast enough for everything but the per-step pair: < 50 us per HIL_SENSOR
+    pack + parse."""
     c, rx = hil.Codec(1, 51), hil.Codec(0, 0)
     m = hil.sensor_to_msg(_sample())
     t = time.perf_counter()
     for _ in range(2000):
         rx.feed(c.pack(m), datagram=True)
     assert (time.perf_counter() - t) / 2000 < 50e-6
+
+
+# -- the fast path of the per-step pair (HIL_SENSOR, HIL_ACTUATOR_CONTROLS) --------------------
+# Codec.encode_sensor / encode_controls and the ``fast`` decoders must be pymavlink exactly: the same
+# bytes (sequence numbers included), the same field values, and pymavlink for anything else.
+_SPECIAL = [0.0, -0.0, 1.0, -1.0, 0.5, 1e-45, -1e-45, 3.4e38, -3.4e38, 1e-300, math.nan, math.inf, -math.inf,
+            0.999999, 1.000001, -0.999999, -1.000001, 5e-324]
+
+
+def _rand_float(rng: random.Random) -> float:
+    r = rng.random()
+    if r < 0.25:
+        return rng.choice(_SPECIAL)
+    if r < 0.5:  # any float32 bit pattern (NaN payloads, subnormals, infinities)
+        return struct.unpack("<f", struct.pack("<I", rng.getrandbits(32)))[0]
+    if r < 0.75:
+        return rng.uniform(-2.0, 2.0)
+    return rng.uniform(-1e4, 1e4)
+
+
+def _bits(x: float) -> bytes:
+    return struct.pack("<f", x)  # compare floats as float32 bit patterns (NaN == NaN, -0.0 != 0.0)
+
+
+def _fields(m) -> tuple:
+    """A pymavlink message's (or a fast tuple's) field values, floats as float32 bits."""
+    out = []
+    for k in m.fieldnames if hasattr(m, "fieldnames") else type(m)._fields[:-3]:
+        v = getattr(m, k)
+        if isinstance(v, float):
+            v = _bits(v)
+        elif isinstance(v, (list, tuple)):
+            v = tuple(_bits(x) if isinstance(x, float) else x for x in v)
+        out.append((k, v))
+    return tuple(out)
+
+
+def _rand_sample(rng: random.Random) -> SensorSample:
+    s = SensorSample()
+    for k in ("ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz", "abs_pressure_hpa", "pressure_alt_m",
+              "temperature_c"):
+        setattr(s, k, _rand_float(rng))
+    s.time_us = rng.choice([0, 1, 2000, 2**32, 2**64 - 1, rng.getrandbits(64), rng.getrandbits(40)])
+    s.fields_updated = rng.choice([0, hil.FIELDS_ALL, FIELDS_ACCEL | FIELDS_GYRO, FIELDS_ACCEL | (1 << 9),
+                                   rng.getrandbits(13), rng.getrandbits(32)])
+    return s
+
+
+def test_fast_encode_sensor_is_pymavlink_byte_for_byte():
+    rng = random.Random(7)
+    f = io.BytesIO()
+    ref = mavlink.MAVLink(f, 1, 51)  # pymavlink's own send(), the reference
+    slow, fast = hil.Codec(1, 51), hil.Codec(1, 51)
+    out = bytearray()
+    n = 0
+    for i in range(1500):  # sequence numbers wrap several times
+        s = _rand_sample(rng)
+        if rng.random() < 0.1:
+            s.ax = 1e39  # out of float32 range: pymavlink raises; so must the fast path, seq untouched
+        try:
+            want = slow.pack(hil.sensor_to_msg(s))
+        except (struct.error, OverflowError) as exc:
+            with pytest.raises(type(exc)):
+                fast.encode_sensor(s)
+            assert fast.mav.seq == slow.mav.seq
+            continue
+        got = fast.encode_sensor(s)
+        assert got == want, (i, s)
+        ref.send(hil.sensor_to_msg(s))
+        out += got
+        n += 1
+    assert n > 1000 and bytes(out) == f.getvalue()
+
+
+def test_fast_encode_controls_is_pymavlink_byte_for_byte():
+    rng = random.Random(8)
+    f = io.BytesIO()
+    ref = mavlink.MAVLink(f, 1, 1)
+    slow, fast = hil.Codec(1, 1), hil.Codec(1, 1)
+    out = bytearray()
+    for i in range(1500):
+        cmd = ActuatorCommand(time_us=rng.choice([0, 5, 2**64 - 1, rng.getrandbits(64)]),
+                              u=[_rand_float(rng) for _ in range(4)], gripper=_rand_float(rng),
+                              armed=rng.random() < 0.7)
+        lockstep = rng.random() < 0.8
+        want = slow.pack(hil.cmd_to_msg(cmd, lockstep))
+        got = fast.encode_controls(cmd, lockstep)
+        assert got == want, (i, cmd, lockstep)
+        ref.send(hil.cmd_to_msg(cmd, lockstep))
+        out += got
+    assert bytes(out) == f.getvalue()
+    # the clamps the encoder writes out are the conversion's own
+    for x in _SPECIAL + [rng.uniform(-3, 3) for _ in range(200)]:
+        c = ActuatorCommand(time_us=1, u=[x] * 4, gripper=x, armed=True)
+        m = decode(fast.encode_controls(c))
+        ref_u = 0.0 if not math.isfinite(x) or x <= 0.0 else min(x, 1.0)
+        ref_g = 0.0 if not math.isfinite(x) else max(-1.0, min(1.0, x))
+        assert _bits(m.controls[0]) == _bits(ref_u) and _bits(m.controls[8]) == _bits(ref_g), x
+
+
+def _rand_sensor_msg(rng: random.Random):
+    return mavlink.MAVLink_hil_sensor_message(
+        rng.getrandbits(64), *[_rand_float(rng) for _ in range(13)], rng.getrandbits(32),
+        rng.choice([0, 0, 0, rng.getrandbits(8)]))
+
+
+def _rand_actuator_msg(rng: random.Random):
+    ctl = [_rand_float(rng) if rng.random() < 0.5 else 0.0 for _ in range(16)]
+    return mavlink.MAVLink_hil_actuator_controls_message(rng.getrandbits(64), ctl, rng.getrandbits(8),
+                                                          rng.choice([0, 1, rng.getrandbits(64)]))
+
+
+@pytest.mark.parametrize("msg_id, make", [(107, _rand_sensor_msg), (93, _rand_actuator_msg)])
+def test_fast_decode_equals_pymavlink(msg_id, make):
+    rng = random.Random(msg_id)
+    fast = hil.Codec(0, 0, fast=(msg_id,))
+    slow = hil.Codec(0, 0)
+    for i in range(1500):
+        tx = hil.Codec(rng.randrange(256), rng.randrange(256))
+        tx.mav.seq = rng.randrange(256)
+        buf = tx.pack(make(rng))  # includes payloads whose trailing zeros MAVLink 2 trims
+        (a,), (b,) = fast.feed(buf, datagram=True), slow.feed(buf, datagram=True)
+        assert type(a) is not type(b)  # the fast path did decode it ...
+        assert _fields(a) == _fields(b), i  # ... to exactly pymavlink's values
+        assert (a.get_msgId(), a.get_srcSystem(), a.get_srcComponent(), a.get_seq(), a.get_type()) == \
+            (b.get_msgId(), b.get_srcSystem(), b.get_srcComponent(), b.get_seq(), b.get_type())
+        if msg_id == 107:
+            sa, sb = hil.msg_to_sensor(a), hil.msg_to_sensor(b)
+            assert [_bits(getattr(sa, k)) if isinstance(getattr(sa, k), float) else getattr(sa, k)
+                    for k in SensorSample.__slots__] == \
+                [_bits(getattr(sb, k)) if isinstance(getattr(sb, k), float) else getattr(sb, k)
+                 for k in SensorSample.__slots__]
+        else:
+            ca, cb = hil.msg_to_cmd(a), hil.msg_to_cmd(b)
+            assert (ca.time_us, ca.armed, [_bits(x) for x in ca.u], _bits(ca.gripper)) == \
+                (cb.time_us, cb.armed, [_bits(x) for x in cb.u], _bits(cb.gripper))
+    assert fast.fast_rx == 1500 and fast.bad == slow.bad == 0
+
+
+def _outcome(codec, data, datagram=True) -> tuple:
+    return tuple((m.get_msgId(), _fields(m)) for m in codec.feed(data, datagram=datagram))
+
+
+def test_fast_decode_anything_else_goes_to_pymavlink():
+    """Only exactly one valid, unsigned MAVLink 2 frame of the id takes the fast path; for every
+    other input the result (messages and bad count) is pymavlink's."""
+    rng = random.Random(3)
+    good = hil.Codec(1, 51).encode_sensor(_sample())
+    other = hil.Codec(1, 51).pack(hil.heartbeat_msg())
+    v1 = mavlink.MAVLink(None, 1, 51)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    v1_frame = hil.sensor_to_msg(_sample()).pack(v1, force_mavlink1=True)  # the same message as MAVLink 1
+
+    def reflag(incompat: int, compat: int) -> bytes:  # the same frame with other flags and a valid CRC
+        c = bytearray(good[:-2])
+        c[2], c[3] = incompat, compat
+        return bytes(c) + struct.pack("<H", hil.crc16(bytes(c[1:]) + bytes((mavlink.MAVLink_hil_sensor_message.crc_extra,)), 0xFFFF))
+
+    cases = [good + good, good + other, other, v1_frame, good[:-1], good + b"\x00", b"", b"\xfd", good[:10]]
+    for incompat, compat in ((1, 0), (2, 0), (0x80, 0), (0, 1), (0, 0x80), (1, 1)):
+        f = reflag(incompat, compat)
+        cases += [f, f + bytes(13), f + bytes(12)]  # signed: with and without a signature block
+    assert reflag(0, 0) == good
+    for i in range(len(good)):  # every single-byte corruption
+        for bit in (0x01, 0x80):
+            c = bytearray(good)
+            c[i] ^= bit
+            cases.append(bytes(c))
+    for _ in range(3000):  # random mutations and random garbage
+        c = bytearray(good)
+        for _ in range(rng.randrange(1, 4)):
+            c[rng.randrange(len(c))] = rng.randrange(256)
+        cases.append(bytes(c))
+        cases.append(bytes(rng.randrange(256) for _ in range(rng.randrange(0, 90))))
+        cases.append(b"\xfd" + bytes([rng.randrange(70)]) + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 80))))
+    fast = hil.Codec(0, 0, fast=(107, 93))
+    slow = hil.Codec(0, 0)
+    for c in cases:
+        n0 = fast.fast_rx
+        a, b = _outcome(fast, c), _outcome(slow, c)
+        assert a == b, c.hex()
+        if fast.fast_rx != n0:  # taken by the fast path: then it was exactly one valid frame
+            assert len(b) == 1 and b[0][0] in (107, 93) and slow.bad == fast.bad
+    assert fast.bad == slow.bad > 1000
+    assert _outcome(fast, good) == _outcome(slow, good)  # and the parser state is still clean
+
+
+def test_fast_decode_not_with_bytes_pending_in_the_stream_parser():
+    """A TCP stream: while pymavlink holds a partial frame, the next chunk belongs to it."""
+    c = hil.Codec(1, 51)
+    blob = b"".join(c.encode_sensor(_sample(time_us=i)) for i in range(6))
+    fast, slow = hil.Codec(0, 0, fast=(107,)), hil.Codec(0, 0)
+    frame = len(blob) // 6
+    cuts = [0, 5, frame, frame + 3, 2 * frame, 3 * frame, 3 * frame + 1, 4 * frame, 5 * frame, len(blob)]
+    got_f, got_s = [], []
+    for a, b in zip(cuts, cuts[1:]):
+        got_f += [m.time_usec for m in fast.feed(blob[a:b])]
+        got_s += [m.time_usec for m in slow.feed(blob[a:b])]
+    assert got_f == got_s == [0, 1, 2, 3, 4, 5] and fast.fast_rx >= 1 and fast.bad == 0
+
+
+def test_links_use_the_fast_path_each_way_and_encode_like_pymavlink():
+    assert hil.FcUdpLink.FAST_RX == hil.FcTcpLink.FAST_RX == (hil.MSG_HIL_SENSOR,)
+    assert hil.SimUdpServer.FAST_RX == hil.SimTcpServer.FAST_RX == (hil.MSG_HIL_ACTUATOR_CONTROLS,)
+    ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
+    sim = hil.SimUdpServer(ep)
+    fc = hil.FcUdpLink(ep)
+    try:
+        fc.send(hil.heartbeat_msg())
+        assert [m.get_msgId() for _, m in _recv_until(sim)] == [0]
+        ref_sim, ref_fc = hil.Codec(1, 51), hil.Codec(1, 1)
+        ref_fc.pack(hil.heartbeat_msg())
+        for i in range(300):
+            s = _sample(time_us=i * 2000)
+            buf = sim.encode_sensor(s)
+            assert buf == ref_sim.pack(hil.sensor_to_msg(s))
+            sim.send_bytes(buf)
+            (_, m), = _recv_until(fc)
+            assert isinstance(m, hil.FastSensor) and m.time_usec == i * 2000
+            cmd = ActuatorCommand(time_us=m.time_usec, u=[0.1, 0.2, 0.3, 0.4], armed=i % 2 == 0)
+            buf = fc.encode_controls(cmd)
+            assert buf == ref_fc.pack(hil.cmd_to_msg(cmd))
+            fc.send_bytes(buf)
+            (_, r), = _recv_until(sim)
+            assert isinstance(r, hil.FastActuatorControls) and r.time_usec == i * 2000
+        assert fc.codec.fast_rx == sim.codec.fast_rx == 300 and fc.bad == sim.bad == 0
+    finally:
+        sim.close()
+        fc.close()
+
+
+def test_codec_reset_after_a_truncated_datagram_keeps_the_sequence_number():
+    c = hil.Codec(1, 51)
+    for _ in range(3):
+        c.pack(hil.heartbeat_msg())
+    good = hil.Codec(1, 51).pack(hil.heartbeat_msg())
+    assert c.feed(good[:7], datagram=True) == [] and c.bad == 1  # the parser is reset ...
+    assert header(c.pack(hil.heartbeat_msg()))[4] == 3  # ... but our outgoing sequence goes on
+
+
+def test_whole_groups_and_clamps_match_their_definitions():
+    for f in list(range(1 << 13)) + [random.Random(1).getrandbits(32) for _ in range(2000)]:
+        want = 0
+        for g in hil.FIELD_GROUPS:
+            if f & g == g:
+                want |= g
+        assert hil.whole_groups(f) == want and type(hil.whole_groups(f)) is int
+    for x in _SPECIAL + [random.Random(2).uniform(-3, 3) for _ in range(500)]:
+        assert _bits(hil._unit(x)) == _bits(0.0 if not math.isfinite(x) or x <= 0.0 else (1.0 if x >= 1.0 else x))
+        assert _bits(hil._sym(x)) == _bits(0.0 if not math.isfinite(x) else (-1.0 if x <= -1.0 else (1.0 if x >= 1.0 else x)))
+
+
+def test_crc_fallback_is_mavlinks_x25():
+    rng = random.Random(4)
+    for n in range(0, 300, 3):
+        data = bytes(rng.randrange(256) for _ in range(n))
+        assert hil._crc_binascii(data) == mavlink.x25crc(data).crc == hil.crc16(data, 0xFFFF)
 
 
 # -- endpoints ---------------------------------------------------------------------------------

@@ -25,9 +25,12 @@ datagram cannot swallow the next one).
 """
 from __future__ import annotations
 
+import binascii
 import errno
 import math
 import socket
+import struct
+import sys
 import time
 from typing import NamedTuple
 
@@ -88,11 +91,11 @@ def _clamp_int(x: float, lo: int, hi: int) -> int:
 # -- HIL_SENSOR ----------------------------------------------------------------------------------
 def whole_groups(fields_updated: int) -> int:
     """Keep only complete sensor groups of ``fields_updated`` (accel, gyro, mag, baro)."""
-    out = 0
-    for g in FIELD_GROUPS:
-        if fields_updated & g == g:
-            out |= g
-    return out
+    f = fields_updated
+    return ((FIELDS_ACCEL if f & FIELDS_ACCEL == FIELDS_ACCEL else 0)
+            | (FIELDS_GYRO if f & FIELDS_GYRO == FIELDS_GYRO else 0)
+            | (FIELDS_MAG if f & FIELDS_MAG == FIELDS_MAG else 0)
+            | (FIELDS_BARO if f & FIELDS_BARO == FIELDS_BARO else 0))
 
 
 def sensor_to_msg(s: SensorSample) -> mavlink.MAVLink_hil_sensor_message:
@@ -111,6 +114,11 @@ def sensor_to_msg(s: SensorSample) -> mavlink.MAVLink_hil_sensor_message:
 def msg_to_sensor(m, out: SensorSample | None = None) -> SensorSample:
     """HIL_SENSOR -> SensorSample (filled in place when ``out`` is given). Only whole groups count."""
     s = out if out is not None else SensorSample()
+    if m.__class__ is FastSensor:  # the fast path's tuple: the same fields, unpacked at once
+        (s.time_us, s.ax, s.ay, s.az, s.gx, s.gy, s.gz, s.mx, s.my, s.mz, s.abs_pressure_hpa, _,
+         s.pressure_alt_m, s.temperature_c, fu) = m[:15]
+        s.fields_updated = _WHOLE_GROUPS.get(fu) or whole_groups(fu)
+        return s
     s.time_us = int(m.time_usec)
     s.ax, s.ay, s.az = m.xacc, m.yacc, m.zacc
     s.gx, s.gy, s.gz = m.xgyro, m.ygyro, m.zgyro
@@ -181,12 +189,17 @@ def gps_cog_deg(m) -> float:
 _ZERO16 = (0.0,) * N_CONTROLS
 
 
+_FMAX = sys.float_info.max
+
+
 def _unit(x: float) -> float:
-    return 0.0 if not _isfinite(x) or x <= 0.0 else (1.0 if x >= 1.0 else x)
+    """0..1; NaN and +-inf -> 0."""
+    return x if 0.0 < x < 1.0 else (1.0 if 1.0 <= x <= _FMAX else 0.0)
 
 
 def _sym(x: float) -> float:
-    return 0.0 if not _isfinite(x) else (-1.0 if x <= -1.0 else (1.0 if x >= 1.0 else x))
+    """-1..1; NaN and +-inf -> 0."""
+    return x if -1.0 < x < 1.0 else (1.0 if 1.0 <= x <= _FMAX else (-1.0 if -_FMAX <= x <= -1.0 else 0.0))
 
 
 def cmd_to_msg(cmd: ActuatorCommand, lockstep: bool = True) -> mavlink.MAVLink_hil_actuator_controls_message:
@@ -219,11 +232,12 @@ def msg_to_cmd(m, out: ActuatorCommand | None = None) -> ActuatorCommand:
     u = c.u
     if armed:
         ctl = m.controls
-        u[0] = _unit(ctl[0])
-        u[1] = _unit(ctl[1])
-        u[2] = _unit(ctl[2])
-        u[3] = _unit(ctl[3])
-        c.gripper = _sym(ctl[CH_GRIPPER])
+        a, b, d, e, g = ctl[0], ctl[1], ctl[2], ctl[3], ctl[CH_GRIPPER]  # _unit / _sym written out
+        u[0] = a if 0.0 < a < 1.0 else (1.0 if 1.0 <= a <= _FMAX else 0.0)
+        u[1] = b if 0.0 < b < 1.0 else (1.0 if 1.0 <= b <= _FMAX else 0.0)
+        u[2] = d if 0.0 < d < 1.0 else (1.0 if 1.0 <= d <= _FMAX else 0.0)
+        u[3] = e if 0.0 < e < 1.0 else (1.0 if 1.0 <= e <= _FMAX else 0.0)
+        c.gripper = g if -1.0 < g < 1.0 else (1.0 if 1.0 <= g <= _FMAX else (-1.0 if -_FMAX <= g <= -1.0 else 0.0))
     else:
         u[0] = u[1] = u[2] = u[3] = 0.0
         c.gripper = 0.0
@@ -382,15 +396,174 @@ def parse_endpoint(text: str, protos: tuple[str, ...] = ("udp", "tcp")) -> Endpo
 
 
 # -- codec ---------------------------------------------------------------------------------------
+# The two messages of every lockstep step (HIL_SENSOR sim -> fc, HIL_ACTUATOR_CONTROLS fc -> sim)
+# have a fast path: ``struct`` on pymavlink's own payload layout (its ``unpacker``, ``crc_extra``)
+# and pymavlink's own CRC function (fastcrc's mcrf4xx when pymavlink has it, else the same
+# CRC-16/MCRF4XX through binascii). tests/test_hil_codec.py proves it equal to pymavlink: the
+# same bytes (sequence numbers included) when encoding, the same field values when decoding, and
+# anything that is not exactly one valid, unsigned MAVLink 2 frame of those ids goes to pymavlink.
+_SENSOR_CLS = mavlink.MAVLink_hil_sensor_message
+_ACT_CLS = mavlink.MAVLink_hil_actuator_controls_message
+_SENSOR_S = _SENSOR_CLS.unpacker  # "<QfffffffffffffIB", 65 bytes
+_ACT_S = _ACT_CLS.unpacker  # "<QQ16fB", 81 bytes
+_HDR_S = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid (after the magic)
+_CRC_S = struct.Struct("<H")
+_MAGIC2 = b"\xfd"
+_BIT_REVERSE = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def _crc_binascii(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX (MAVLink's x25) with the C CRC-CCITT of binascii: the reflected CRC of some
+    bytes is the bit-reversed unreflected CRC of the bit-reversed bytes (init 0xFFFF either way)."""
+    r = binascii.crc_hqx(data.translate(_BIT_REVERSE), _BIT_REVERSE[crc & 0xFF] << 8 | _BIT_REVERSE[crc >> 8])
+    return _BIT_REVERSE[r & 0xFF] << 8 | _BIT_REVERSE[r >> 8]
+
+
+crc16 = getattr(mavlink, "mcrf4xx", None) or _crc_binascii  # (data, init) -> MAVLink CRC
+
+
+class FastSensor(NamedTuple):
+    """A HIL_SENSOR decoded by the fast path: pymavlink's field names and values, plus the header.
+    Duck-types the parts of a pymavlink message the hosts use (fields, ``get_msgId``, ``get_src*``)."""
+
+    time_usec: int
+    xacc: float
+    yacc: float
+    zacc: float
+    xgyro: float
+    ygyro: float
+    zgyro: float
+    xmag: float
+    ymag: float
+    zmag: float
+    abs_pressure: float
+    diff_pressure: float
+    pressure_alt: float
+    temperature: float
+    fields_updated: int
+    id: int
+    seq: int
+    src_system: int
+    src_component: int
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
+        return MSG_HIL_SENSOR
+
+    def get_type(self) -> str:
+        return "HIL_SENSOR"
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self.src_system
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self.src_component
+
+    def get_seq(self) -> int:
+        return self.seq
+
+
+class FastActuatorControls(NamedTuple):
+    """A HIL_ACTUATOR_CONTROLS decoded by the fast path (see :class:`FastSensor`)."""
+
+    time_usec: int
+    controls: tuple
+    mode: int
+    flags: int
+    seq: int
+    src_system: int
+    src_component: int
+
+    def get_msgId(self) -> int:  # noqa: N802
+        return MSG_HIL_ACTUATOR_CONTROLS
+
+    def get_type(self) -> str:
+        return "HIL_ACTUATOR_CONTROLS"
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self.src_system
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self.src_component
+
+    def get_seq(self) -> int:
+        return self.seq
+
+
+# A frame qualifies for the fast path when it is exactly one unsigned MAVLink 2 frame (magic 0xFD,
+# incompat and compat flags 0) of that id, no longer than the message's full payload, with a valid
+# CRC; the payload is then zero-padded back to its full size (MAVLink 2 trims trailing zeros), as
+# pymavlink's decode does. The check is written out in each decoder (one call less per message).
+_SENSOR_EXTRA = bytes((_SENSOR_CLS.crc_extra,))
+_ACT_EXTRA = bytes((_ACT_CLS.crc_extra,))
+_SENSOR_MAX = _SENSOR_S.size + 12  # frame length with the full payload
+_ACT_MAX = _ACT_S.size + 12
+_ZEROS = bytes(128)
+_tuple_new = tuple.__new__
+
+
+def fast_decode_sensor(data: bytes) -> FastSensor | None:
+    """``data`` exactly one valid HIL_SENSOR frame -> its fields (as pymavlink decodes them), else None."""
+    n = len(data)
+    if n < 12 or n > _SENSOR_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
+            or data[7] != MSG_HIL_SENSOR or data[8] or data[9]:
+        return None
+    end = n - 2
+    if crc16(data[1:end] + _SENSOR_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
+        return None
+    p = data[10:end] if n == _SENSOR_MAX else data[10:end] + _ZEROS[:_SENSOR_MAX - n]
+    return _tuple_new(FastSensor, _SENSOR_S.unpack(p) + (data[4], data[5], data[6]))
+
+
+def fast_decode_actuator(data: bytes) -> FastActuatorControls | None:
+    """``data`` exactly one valid HIL_ACTUATOR_CONTROLS frame -> its fields, else None."""
+    n = len(data)
+    if n < 12 or n > _ACT_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
+            or data[7] != MSG_HIL_ACTUATOR_CONTROLS or data[8] or data[9]:
+        return None
+    end = n - 2
+    if crc16(data[1:end] + _ACT_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
+        return None
+    t = _ACT_S.unpack(data[10:end] if n == _ACT_MAX else data[10:end] + _ZEROS[:_ACT_MAX - n])
+    return _tuple_new(FastActuatorControls, (t[0], t[2:18], t[18], t[1], data[4], data[5], data[6]))
+
+
+_FAST_DECODERS = {MSG_HIL_SENSOR: fast_decode_sensor, MSG_HIL_ACTUATOR_CONTROLS: fast_decode_actuator}
+_SENSOR_ID3 = bytes((MSG_HIL_SENSOR & 0xFF, (MSG_HIL_SENSOR >> 8) & 0xFF, MSG_HIL_SENSOR >> 16))
+_ACT_ID3 = bytes((MSG_HIL_ACTUATOR_CONTROLS & 0xFF, (MSG_HIL_ACTUATOR_CONTROLS >> 8) & 0xFF,
+                  MSG_HIL_ACTUATOR_CONTROLS >> 16))
+# whole_groups() of the fields_updated values a simulator sends (every combination of whole groups)
+_WHOLE_GROUPS = {f: f for f in (a | b | c | d for a in (0, FIELDS_ACCEL) for b in (0, FIELDS_GYRO)
+                                for c in (0, FIELDS_MAG) for d in (0, FIELDS_BARO)) if f}
+
+
 class Codec:
     """pymavlink's MAVLink object as a pure encoder / decoder (no file): ``pack`` keeps the
-    sequence number, ``feed`` returns the messages in some bytes (bad data counted, not raised)."""
+    sequence number, ``feed`` returns the messages in some bytes (bad data counted, not raised).
 
-    def __init__(self, sysid: int, compid: int):
+    ``fast``: message ids (HIL_SENSOR and / or HIL_ACTUATOR_CONTROLS) that ``feed`` decodes with
+    the fast path when the bytes are exactly one valid frame of that id (a :class:`FastSensor` /
+    :class:`FastActuatorControls` then, with pymavlink's field values). ``encode_sensor`` and
+    ``encode_controls`` are ``pack(sensor_to_msg(s))`` / ``pack(cmd_to_msg(cmd, lockstep))``
+    without building the message object: the same bytes, the same sequence numbers."""
+
+    def __init__(self, sysid: int, compid: int, fast: tuple = ()):
         self.sysid = sysid
         self.compid = compid
         self.mav = self._new()
         self.bad = 0
+        self.fast_rx = 0  # messages decoded by the fast path
+        decs = [_FAST_DECODERS[i] for i in fast]
+        self._fast = decs[0] if len(decs) == 1 else (self._fast_any(decs) if decs else None)
+
+    @staticmethod
+    def _fast_any(decs):
+        def dec(data):
+            for d in decs:
+                m = d(data)
+                if m is not None:
+                    return m
+            return None
+        return dec
 
     def _new(self) -> mavlink.MAVLink:
         m = mavlink.MAVLink(None, self.sysid, self.compid)
@@ -403,17 +576,72 @@ class Codec:
         mav.seq = (mav.seq + 1) & 0xFF
         return buf
 
+    # -- fast encoders (byte-identical to pack(); pymavlink does it when signing) ----------------
+    # MAVLink 2 framing as pymavlink's MAVLink_message._pack: trailing zero payload bytes trimmed
+    # (at least one kept), header with this codec's sequence number, sysid and compid, CRC over
+    # header[1:] + payload + crc_extra.
+    def encode_sensor(self, s: SensorSample) -> bytes:
+        """``pack(sensor_to_msg(s))``, byte for byte."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(sensor_to_msg(s))
+        fu = s.fields_updated
+        if fu:
+            fu = _WHOLE_GROUPS.get(fu) or whole_groups(fu)
+        else:
+            fu = FIELDS_ALL
+        payload = _SENSOR_S.pack(int(s.time_us), s.ax, s.ay, s.az, s.gx, s.gy, s.gz, s.mx, s.my, s.mz,
+                                 s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_c, fu, 0)
+        payload = payload.rstrip(b"\0") or b"\0"  # the id byte is 0: always something to trim
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _SENSOR_ID3 + payload
+        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _SENSOR_EXTRA, 0xFFFF))
+
+    def encode_controls(self, cmd: ActuatorCommand, lockstep: bool = True) -> bytes:
+        """``pack(cmd_to_msg(cmd, lockstep))``, byte for byte (the last byte, ``mode``, is never 0:
+        nothing to trim)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(cmd_to_msg(cmd, lockstep))
+        if cmd.armed:
+            u = cmd.u
+            a, b, c, d, g = u[0], u[1], u[2], u[3], cmd.gripper
+            payload = _ACT_S.pack(
+                int(cmd.time_us), FLAG_LOCKSTEP if lockstep else 0,
+                a if 0.0 < a < 1.0 else (1.0 if 1.0 <= a <= _FMAX else 0.0),
+                b if 0.0 < b < 1.0 else (1.0 if 1.0 <= b <= _FMAX else 0.0),
+                c if 0.0 < c < 1.0 else (1.0 if 1.0 <= c <= _FMAX else 0.0),
+                d if 0.0 < d < 1.0 else (1.0 if 1.0 <= d <= _FMAX else 0.0),
+                0.0, 0.0, 0.0, 0.0,
+                g if -1.0 < g < 1.0 else (1.0 if 1.0 <= g <= _FMAX else (-1.0 if -_FMAX <= g <= -1.0 else 0.0)),
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, MODE_CUSTOM | MODE_ARMED)
+        else:
+            payload = _ACT_S.pack(int(cmd.time_us), FLAG_LOCKSTEP if lockstep else 0, *_ZERO16, MODE_CUSTOM)
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _ACT_ID3 + payload
+        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _ACT_EXTRA, 0xFFFF))
+
     def feed(self, data: bytes, datagram: bool = False) -> list:
         """Parse bytes; ``datagram`` drops a trailing partial packet (one UDP datagram each)."""
+        fast = self._fast
+        if fast is not None:
+            mav = self.mav
+            if len(mav.buf) == mav.buf_index:  # nothing pending in pymavlink's parser
+                m = fast(data)
+                if m is not None:
+                    self.fast_rx += 1
+                    return [m]
         try:
             msgs = self.mav.parse_buffer(data)
         except Exception:  # pragma: no cover - robust_parsing should not raise; never die on input
             self.bad += 1
-            self.mav = self._new()
+            self._reset()
             return []
         if datagram and self.mav.buf_len() > 0:
             self.bad += 1
-            self.mav = self._new()  # reset the parser state; keep the sequence number
+            self._reset()  # reset the parser state; keep the sequence number
         if not msgs:
             return []
         out = []
@@ -424,6 +652,11 @@ class Codec:
                 out.append(m)
         return out
 
+    def _reset(self) -> None:
+        seq = self.mav.seq
+        self.mav = self._new()
+        self.mav.seq = seq
+
 
 # -- transports ----------------------------------------------------------------------------------
 RCVBUF = 1 << 20
@@ -433,10 +666,11 @@ class HilLink:
     """Common part of the four transports: one socket, a codec, counters."""
 
     side = "?"
+    FAST_RX: tuple = ()  # message ids the codec decodes with the fast path (what the peer sends per step)
 
     def __init__(self, endpoint: Endpoint, sysid: int, compid: int):
         self.endpoint = endpoint
-        self.codec = Codec(sysid, compid)
+        self.codec = Codec(sysid, compid, self.FAST_RX)
         self.sock: socket.socket | None = None
         self.peer: tuple | None = None  # who we are talking to (address)
         self.peer_sysid: int | None = None
@@ -463,14 +697,23 @@ class HilLink:
     def pack(self, msg) -> bytes:
         return self.codec.pack(msg)
 
+    def encode_sensor(self, sample: SensorSample) -> bytes:
+        """``pack(sensor_to_msg(sample))`` without the message object (same bytes)."""
+        return self.codec.encode_sensor(sample)
+
+    def encode_controls(self, cmd: ActuatorCommand, lockstep: bool = True) -> bytes:
+        """``pack(cmd_to_msg(cmd, lockstep))`` without the message object (same bytes)."""
+        return self.codec.encode_controls(cmd, lockstep)
+
     def send(self, msg) -> bool:
         return self.send_bytes(self.codec.pack(msg))
 
     def send_bytes(self, buf: bytes) -> bool:  # pragma: no cover - overridden
         raise NotImplementedError
 
-    def recv(self) -> list:
-        """Drain the socket: list of (perf_counter_ns at receipt, message)."""
+    def recv(self, limit: int = 0) -> list:
+        """Drain the socket: list of (perf_counter_ns at receipt, message). ``limit`` > 0 reads at
+        most that many datagrams (TCP: chunks), for a host that polls first and knows one is there."""
         raise NotImplementedError  # pragma: no cover
 
     def service(self) -> None:
@@ -492,14 +735,21 @@ class HilLink:
         return ev
 
 
+_perf_ns = time.perf_counter_ns
+_monotonic = time.monotonic
+
+
 class _UdpMixin:
-    def _udp_recv(self, accept) -> list:
+    def recv(self, limit: int = 0) -> list:
         out = []
         sock = self.sock
         if sock is None:
             return out
-        pc = time.perf_counter_ns
+        n = 0
         while True:
+            if limit and n >= limit:
+                break
+            n += 1
             try:
                 data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -508,17 +758,29 @@ class _UdpMixin:
                 continue
             except OSError:
                 break
-            t = pc()
-            if not accept(addr, data):
+            t = _perf_ns()
+            if addr != self.peer and not self._accept(addr, data):
                 self.rx_foreign += 1
                 continue
-            msgs = self.codec.feed(data, datagram=True)
+            codec = self.codec  # (after _accept: a new peer gets a new codec)
+            fast = codec._fast
+            if fast is not None and len(codec.mav.buf) == codec.mav.buf_index and (m := fast(data)) is not None:
+                codec.fast_rx += 1  # the per-step message: Codec.feed's fast path, one call less
+                self.last_rx_wall = _monotonic()
+                self.rx_packets += 1
+                out.append((t, m))
+                continue
+            msgs = codec.feed(data, True)
             if msgs:
-                self.last_rx_wall = time.monotonic()
+                self.last_rx_wall = _monotonic()
                 self.rx_packets += len(msgs)
                 for m in msgs:
                     out.append((t, m))
         return out
+
+    def _accept(self, addr, data) -> bool:  # noqa: ARG002
+        """A datagram from an address that is not the peer's: True to take it (and that sender)."""
+        return False
 
 
 class FcUdpLink(_UdpMixin, HilLink):
@@ -526,6 +788,7 @@ class FcUdpLink(_UdpMixin, HilLink):
     accepts datagrams only from that address."""
 
     side = "fc"
+    FAST_RX = (MSG_HIL_SENSOR,)
 
     def __init__(self, endpoint: Endpoint, sysid: int = FC_SYSID, compid: int = FC_COMPID):
         super().__init__(endpoint, sysid, compid)
@@ -554,9 +817,6 @@ class FcUdpLink(_UdpMixin, HilLink):
             self.tx_errors += 1
             return False
 
-    def recv(self) -> list:
-        addr = self.addr
-        return self._udp_recv(lambda a, d: a == addr)
 
 
 class SimUdpServer(_UdpMixin, HilLink):
@@ -566,6 +826,7 @@ class SimUdpServer(_UdpMixin, HilLink):
     HEARTBEAT takes over (an fc restarted on another port)."""
 
     side = "sim"
+    FAST_RX = (MSG_HIL_ACTUATOR_CONTROLS,)
 
     def __init__(self, endpoint: Endpoint, sysid: int = SIM_SYSID, compid: int = SIM_COMPID,
                  peer_timeout_s: float = 3.0):
@@ -596,7 +857,7 @@ class SimUdpServer(_UdpMixin, HilLink):
                 old = self.peer
                 self.peer = addr
                 self.peer_sysid = m.get_srcSystem()
-                self.codec = Codec(self.codec.sysid, self.codec.compid)
+                self.codec = Codec(self.codec.sysid, self.codec.compid, self.FAST_RX)
                 self.generation += 1
                 self._event(f"fc {'re' if old else ''}connected from udp:{addr[0]}:{addr[1]} "
                             f"(sysid {self.peer_sysid} compid {m.get_srcComponent()})")
@@ -614,8 +875,6 @@ class SimUdpServer(_UdpMixin, HilLink):
             self.tx_errors += 1
             return False
 
-    def recv(self) -> list:
-        return self._udp_recv(self._accept)
 
 
 class _TcpStream(HilLink):
@@ -641,7 +900,7 @@ class _TcpStream(HilLink):
         self.conn = c
         self.peer = peer
         self._out = bytearray()
-        self.codec = Codec(self.codec.sysid, self.codec.compid)
+        self.codec = Codec(self.codec.sysid, self.codec.compid, self.FAST_RX)
         self.last_rx_wall = time.monotonic()
         self.generation += 1
 
@@ -691,7 +950,7 @@ class _TcpStream(HilLink):
         except OSError as exc:
             self._drop(exc.strerror or "send failed")
 
-    def recv(self) -> list:
+    def recv(self, limit: int = 0) -> list:
         out = []
         c = self.conn
         if c is None:
@@ -699,7 +958,11 @@ class _TcpStream(HilLink):
         if self._out:
             self._flush()
         pc = time.perf_counter_ns
+        n = 0
         while self.conn is not None:
+            if limit and n >= limit:
+                break
+            n += 1
             try:
                 data = c.recv(65536)
             except (BlockingIOError, InterruptedError):
@@ -734,6 +997,7 @@ class FcTcpLink(_TcpStream):
     the same) until it answers, and again after the connection drops."""
 
     side = "fc"
+    FAST_RX = (MSG_HIL_SENSOR,)
 
     def __init__(self, endpoint: Endpoint, sysid: int = FC_SYSID, compid: int = FC_COMPID,
                  retry_s: float = 0.5):
@@ -798,6 +1062,7 @@ class SimTcpServer(_TcpStream):
     connection is refused while one is open)."""
 
     side = "sim"
+    FAST_RX = (MSG_HIL_ACTUATOR_CONTROLS,)
 
     def __init__(self, endpoint: Endpoint, sysid: int = SIM_SYSID, compid: int = SIM_COMPID):
         super().__init__(endpoint, sysid, compid)
