@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mavlink_tools.client import ML, Vehicle, VehicleError
-from mavlink_tools.launch import SitlStack, repo_root
+from mavlink_tools.launch import SitlStack, repo_root, spare_cpu
 
 ROOT = repo_root()
 MASS_GUESS = 0.340  # kg: 30 % below Table I's 0.486 (Fig. 8)
@@ -140,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "out" / "demo"))
     ap.add_argument("--speed", type=float, default=0.0, help="0 = lockstep as fast as possible")
     ap.add_argument("--duration", type=float, default=40.0, help="simulated seconds")
+    ap.add_argument("--no-pin", action="store_true",
+                    help="let the scheduler place sim-bridge and fc (default: both on one CPU, faster)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -151,12 +153,14 @@ def main(argv: list[str] | None = None) -> int:
 
     stack = SitlStack(scenario=str(ROOT / "scenarios" / "mass_change.toml"), speed=args.speed,
                       duration_s=args.duration + 20.0, truth_csv=str(out / "truth.csv"),
-                      log_dir=str(out / "logs"), fc_args=["--quiet"], sim_args=["--quiet"])
+                      log_dir=str(out / "logs"), fc_args=["--quiet"], sim_args=["--quiet"],
+                      cpu=None if args.no_pin else spare_cpu())
     t0 = time.monotonic()
     try:
         with stack:
+            where = "unpinned" if stack.cpu is None else f"both on CPU {stack.cpu}"
             say(f"sim-bridge on udp:127.0.0.1:{stack.hil_port} (mass_change, lockstep), "
-                f"fc --sitl serving udp:127.0.0.1:{stack.gcs_port}")
+                f"fc --sitl serving udp:127.0.0.1:{stack.gcs_port} ({where})")
             flight = fly(stack, args.duration, say)
             wall = time.monotonic() - t0
     except KeyboardInterrupt:

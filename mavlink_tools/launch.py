@@ -47,6 +47,8 @@ class SitlStack:
     fc_args: list = field(default_factory=list)
     sim_args: list = field(default_factory=list)
     quiet: bool = True
+    cpu: int | None = None  # pin both processes to this CPU (lockstep is serial: one CPU avoids
+    #                         cross-CPU wake-ups, about 1.8x faster on a 2-core VM; docs/SITL.md)
     hil_port: int = 0
     gcs_port: int = 0
     procs: list = field(default_factory=list)
@@ -71,7 +73,10 @@ class SitlStack:
             out = err = log
         else:
             out = err = None
-        p = subprocess.Popen([sys.executable, "-m", *args], stdout=out, stderr=err, start_new_session=True)
+        cpu = self.cpu
+        pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
+        p = subprocess.Popen([sys.executable, "-m", *args], stdout=out, stderr=err, start_new_session=True,
+                             preexec_fn=pin)
         p.name = name  # type: ignore[attr-defined]
         p.logfile = log.name if self.quiet else None  # type: ignore[attr-defined]
         self.procs.append(p)
@@ -151,6 +156,13 @@ class SitlStack:
             except OSError:
                 pass
         self._logs.clear()
+
+
+def spare_cpu() -> int | None:
+    """The highest CPU this process may use, if it has more than one (for ``SitlStack(cpu=...)``:
+    the pair shares it, the caller keeps the others)."""
+    allowed = os.sched_getaffinity(0)
+    return max(allowed) if len(allowed) > 1 else None
 
 
 def repo_root() -> Path:
