@@ -30,6 +30,20 @@ def _rate(text: str) -> float:
     return v
 
 
+class _PerGcs(argparse.Action):
+    """An option that applies to the --gcs given just before it: stores (index of that --gcs, value)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        idx = len(getattr(namespace, "gcs", None) or []) - 1
+        if idx < 0:
+            parser.error(f"{option_string} applies to the --gcs given just before it: put it after a --gcs")
+        items = list(getattr(namespace, self.dest, None) or [])
+        if any(i == idx for i, _ in items):
+            parser.error(f"{option_string} given twice for --gcs {namespace.gcs[idx]}")
+        items.append((idx, values if self.nargs != 0 else True))
+        setattr(namespace, self.dest, items)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog=PROG,
@@ -44,6 +58,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", action="append", metavar="udp:HOST:PORT",
                    help="ground-station endpoint to send to (repeatable; default udp:127.0.0.1:14550); "
                         "every peer that talks to the fc on that socket is answered")
+    p.add_argument("--signing-key", action=_PerGcs, dest="signing_key", metavar="FILE",
+                   help="MAVLink 2 signing on the --gcs given just before this option: FILE holds the "
+                        "32-byte secret key (raw, or 64 hex digits). That link then signs everything it "
+                        "sends and ignores unsigned messages (except HEARTBEAT, for telemetry only, and "
+                        "RADIO_STATUS); off by default (MAVSDK cannot sign)")
+    p.add_argument("--signing-setup", action=_PerGcs, nargs=0, dest="signing_setup",
+                   help="the --gcs given just before this option honours an unsigned SETUP_SIGNING "
+                        "(key provisioning over a trusted link; with --signing-key the new key is written "
+                        "to that FILE)")
     p.add_argument("--airframe", metavar="FILE.toml", help="vehicle model the controller believes "
                    "([vehicle] table; default Table I, geometry plus)")
     p.add_argument("--realtime", action="store_true",
@@ -92,6 +115,20 @@ def _main(argv: list[str] | None) -> int:
             gcs.append(hil.parse_endpoint(text, protos=("udp",)))
         except ValueError as exc:
             return fail(f"--gcs {exc}")
+    keys = dict(args.signing_key or [])
+    setup = dict(args.signing_setup or [])
+    if keys or setup:
+        from fc import signing
+
+        for i in sorted(set(keys) | set(setup)):
+            key, as_hex = None, True
+            if i in keys:
+                try:
+                    key, as_hex = signing.load_key(keys[i])
+                except signing.SigningError as exc:
+                    return fail(f"--signing-key {exc}")
+            ls = signing.LinkSigning(key, link_id=i, path=keys.get(i), key_hex=as_hex, accept_setup=i in setup)
+            gcs[i] = signing.SignedEndpoint(gcs[i], ls)
 
     try:
         vehicle = load_airframe(args.airframe) if args.airframe else Vehicle()

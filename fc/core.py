@@ -18,13 +18,14 @@ from fc.airframe import Vehicle
 from fc.control import ControlChain
 from fc.estimation import Estimator
 from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ActuatorCommand, GpsSample,
-                         SensorSample, Setpoint, StateEstimate)
+                         SensorSample, Setpoint, StateEstimate, Wrench)
 from fc.params import ParamStore
 
 DT_MIN_S = 1e-4  # dt outside [DT_MIN_S, DT_MAX_S] is clamped (a stalled or jittery link)
 DT_MAX_S = 0.02
 SENSOR_TIMEOUT_US = 500_000  # a sensor group not updated for this long (sim time) is unhealthy
 GPS_TIMEOUT_US = 1_000_000
+BLIND_KP, BLIND_KD = 16.0, 8.0  # blind-landing attitude hold: 1/s^2, 1/s (4 rad/s, critically damped)
 _isfinite = math.isfinite
 
 
@@ -34,6 +35,9 @@ class FlightCore:
     Attributes read by logs and telemetry after each step: ``sample``, ``est``, ``ref``, ``ctrl``,
     ``wrench`` (what the mixer asks of the motors), ``cmd``, ``flying``, ``saturated``, ``dt``.
     ``airborne`` (set by the host's land detector; True by default) gates the mass adaptation.
+    ``override_thrust`` (N; NaN = off, the default) is set by the commander's blind landing
+    (fc/failsafe.py): while armed, ``control`` then drives all four motors equally to that collective
+    thrust, with no torque and without the estimate (there is no usable one).
     """
 
     def __init__(self, vehicle: Vehicle, store: ParamStore):
@@ -47,6 +51,11 @@ class FlightCore:
         self.cmd.u = self.chain.u
         self.dt = 0.002  # s, the last step's dt
         self.airborne = True
+        self.override_thrust = math.nan
+        self.override_level = False  # blind landing: hold the attitude level from the live gyro ...
+        self.override_dr = None  # ... else from this fc.failsafe.AttitudeDR (dead reckoning)
+        self.override_dt = 0.0  # s, the blind step's dt (the timer's in --realtime)
+        self._ow = Wrench()
         self.nonfinite = 0  # motor outputs that had to be replaced (must stay 0: the mixer guards)
         self.steps = 0
         self.gps: GpsSample | None = None  # the last fix received (telemetry: GPS_RAW_INT)
@@ -137,6 +146,28 @@ class FlightCore:
         cmd.time_us = self.sample.time_us
         cmd.armed = armed
         self.steps += 1
+        ot = self.override_thrust
+        if ot == ot and armed:  # blind landing: open-loop collective, no position / altitude estimate
+            w = self._ow
+            w.thrust = ot
+            w.tx = w.ty = w.tz = 0.0
+            dr = self.override_dr
+            if self.override_level:  # the gyro still works: a PD attitude hold (level, no yaw rate)
+                e, v = self.est, self.vehicle
+                tx = -v.Ixx * (BLIND_KP * e.roll + BLIND_KD * e.p)
+                ty = -v.Iyy * (BLIND_KP * e.pitch + BLIND_KD * e.q)
+                tz = -v.Izz * BLIND_KD * e.r
+                if _isfinite(tx + ty + tz):
+                    w.tx, w.ty, w.tz = tx, ty, tz
+            elif dr is not None:  # no gyro: level the dead-reckoned attitude
+                w.tx, w.ty, w.tz = dr.command()
+            u = self.chain.u
+            mixer = self.chain.mixer
+            mixer.mix(w, u)
+            if dr is not None:
+                a = mixer.achieved
+                dr.step(a.tx, a.ty, a.tz, self.override_dt)
+            return cmd
         u = self.chain.control(sp, self.est, self.dt, armed, self.airborne)
         if not (_isfinite(u[0]) and _isfinite(u[1]) and _isfinite(u[2]) and _isfinite(u[3])):
             self.nonfinite += 1  # defence in depth: the mixer already never returns NaN

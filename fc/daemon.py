@@ -131,6 +131,8 @@ class Daemon:
         except BaseException:
             self._close_io()
             raise
+        link = self.link
+        self.gcs.hil_errors = lambda: link.bad + link.rx_foreign  # SYS_STATUS errors_comm: every link
         if cfg.log_dir:
             from fc.flightlog import FlightLogger
 
@@ -164,6 +166,7 @@ class Daemon:
         self._t_last_ns = 0
         self._last_sensor_wall = 0.0
         self._warned_stale = False
+        self._hil_told: set = set()
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
@@ -407,6 +410,8 @@ class Daemon:
             self._next_status = now + self.cfg.status_every_s
             if self.steps:
                 self._status_line()
+        if len(self._hil_told) < 2 and (link.bad or link.rx_foreign):
+            self._hil_news()
         self._rebuild_poller()  # a TCP (re)connect or drop changes the HIL socket
         return min(self._next_hb, self._next_wait_msg, self._next_status)
 
@@ -497,6 +502,9 @@ class Daemon:
                     self._step(self._sample, self._sample_rx_ns)
                 else:
                     self.no_sample_ticks += 1
+                    self._no_sample(start, period_ns)
+            elif self.last_t >= 0 and self.commander.armed:  # silent for long: a blind landing may be flying
+                self._no_sample(start, period_ns)
             deadline += period_ns
             late = pc() - deadline
             if late > 0:  # whole periods lost: skip them (counted), do not burst
@@ -504,6 +512,31 @@ class Daemon:
                 if live:
                     self.missed += k
                 deadline += k * period_ns
+
+    def _no_sample(self, now_ns: int, period_ns: int) -> None:
+        """--realtime, a tick without a new sample: the commander's sensor-gap failsafe (fc/failsafe.py:
+        dead-reckoned attitude after 20 ms, blind landing after COM_SNS_LOSS_T). When it flies, the
+        motors go out now, answering the last sample (the simulator takes the newest controls)."""
+        try:
+            c = self.commander
+            if c.sensor_gap((now_ns - self._sample_rx_ns) * 1e-9, period_ns * 1e-9):
+                cmd = self.core.control(c.nav.sp, c.armed)
+                cmd.gripper = c.gripper
+                self.link.send_bytes(self.link.encode_controls(cmd, False))
+                self.gcs.tick(self.now_us)  # the failsafe's STATUSTEXT and heartbeat go out now
+        except Exception as exc:  # noqa: BLE001
+            self._fault("sensor gap", exc)
+
+    def _hil_news(self) -> None:
+        """One STATUSTEXT for the first bad and the first foreign HIL datagram (housekeeping)."""
+        link = self.link
+        for kind, n, text in (("bad", link.bad, "HIL link: malformed datagrams from the simulator's address "
+                                               "(counted, ignored)"),
+                              ("foreign", link.rx_foreign, "HIL link: datagrams from an address other than the "
+                                                           "simulator's (ignored)")):
+            if n and kind not in self._hil_told:
+                self._hil_told.add(kind)
+                self.commander.event(4, text)  # MAV_SEVERITY_WARNING
 
     # -- shutdown ----------------------------------------------------------------------------------
     def _close_io(self) -> None:
@@ -571,6 +604,12 @@ class Daemon:
                     "foreign": link.rx_foreign if link else 0, "tx": link.tx_packets if link else 0,
                     "tx_errors": link.tx_errors if link else 0},
         }
+        g = self.gcs
+        if g is not None:
+            d["gcs"] = {**dict(g.stats), "rx_datagrams": getattr(g, "rx_datagrams", 0),
+                        "errors": dict(getattr(g, "errors", {})),
+                        "refused": getattr(self.commander, "refused", 0)}  # hostile values refused
+        d["failsafes"] = list(getattr(getattr(self.commander, "fs", None), "history", []))
         if not self.lockstep:
             total = self.ticks + self.missed
             d["realtime"] = {

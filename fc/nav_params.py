@@ -49,7 +49,39 @@ PARAMS: list[ParamDef] = [
              "Offboard loss timeout: OFFBOARD needs a setpoint this recent to engage and falls back "
              "to HOLD when they stop for this long (SPEC: 0.5 s)"),
     ParamDef("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s",
-             "Data-link loss timeout: no GCS heartbeat for this long (simulated time) triggers NAV_DLL_ACT"),
+             "Data-link loss timeout, WALL-CLOCK seconds (ground stations live in real time): no "
+             "ground-station HEARTBEAT for this long, after one was seen, triggers NAV_DLL_ACT"),
     ParamDef("NAV_DLL_ACT", 0.0, 0.0, 3.0, "",
-             "Data-link loss action: 0 none (PX4 default), 1 HOLD, 2 RTL, 3 LAND"),
+             "Data-link loss action: 0 none (PX4 default), 1 HOLD then LAND after COM_DLL_LAND_T, "
+             "2 RTL, 3 LAND"),
+    ParamDef("COM_DLL_LAND_T", 10.0, 0.0, 600.0, "s",
+             "NAV_DLL_ACT 1: hold this long (simulated time) for the link to come back, then land"),
+    ParamDef("COM_SNS_LOSS_T", 0.5, 0.05, 5.0, "s",
+             "--realtime: no new sensor sample for this long (wall time) while flying: blind landing, "
+             "then motors off (shorter gaps: the simulator keeps the last motor command)"),
+    ParamDef("COM_SNS_BAD_T", 0.1, 0.02, 5.0, "s",
+             "IMU samples unusable (accel or gyro missing, non-finite or out of range) or bit-identical "
+             "(a frozen stream) for this long while flying: blind landing, then motors off"),
+    ParamDef("COM_POS_FS_DELAY", 1.0, 0.0, 10.0, "s",
+             "Position estimate invalid (no GPS fix accepted for 1 s) for this long while flying: LAND"),
+    ParamDef("COM_EST_ZREC_T", 3.0, 0.5, 60.0, "s",
+             "Estimator divergence: altitude observer in recovery mode (fast gains) this long while "
+             "flying (leaky: time out of recovery counts down at a quarter rate), or 3 recoveries "
+             "within 10 s: LAND"),
+    ParamDef("COM_EST_ALT_ERR", 1.0, 0.1, 20.0, "m",
+             "Estimator divergence: low-passed baro innovation of the altitude observer above this for "
+             "1 s while flying: LAND"),
+    ParamDef("COM_MHAT_BND_T", 3.0, 0.2, 60.0, "s",
+             "Mass estimate pinned at a projection bound (ASMC_M_MIN / ASMC_M_MAX) for this long while "
+             "airborne: LAND"),
+    ParamDef("COM_THR_SAT_T", 1.0, 0.1, 10.0, "s",
+             "Low thrust margin: collective thrust saturated (motors at their limit) for this long while "
+             "flying: climbs refused until disarmed, LAND"),
+    # --- flight envelope (setpoints, commands, mission items) -------------------------------------
+    ParamDef("GF_MAX_HOR_DIST", 50.0, 0.0, 10000.0, "m",
+             "Horizontal distance from home: targets beyond are refused (commands, mission items) or "
+             "clamped to it (offboard setpoints); 0 = no limit (PX4 default 0)"),
+    ParamDef("GF_MAX_VER_DIST", 30.0, 0.0, 10000.0, "m",
+             "Altitude above home: targets above are refused (commands, mission items) or clamped to "
+             "it (offboard setpoints); 0 = no limit (PX4 default 0)"),
 ]

@@ -341,6 +341,18 @@ class Estimator:
         return self._gps_origin and (self._n_origin >= ORIGIN_FIXES or not self._refining)
 
     @property
+    def torque_lagged(self) -> tuple[float, float, float]:
+        """The previous steps' torques through the motor lag (N m, FRD): what the rotors produce
+        now (the angle observers' input; also the start of the failsafe's attitude dead reckoning)."""
+        return self._txf, self._tyf, self._tzf
+
+    @property
+    def z_innovation_lp(self) -> float:
+        """The low-passed baro innovation of the altitude observer (m) that drives the recovery
+        mode; the divergence failsafe watches it too (fc.failsafe)."""
+        return self._z_elp
+
+    @property
     def gps_aided(self) -> bool:
         """True while the tilt correction comes from GPS velocity (ATT_ACC_COMP)."""
         return self._aided

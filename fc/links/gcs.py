@@ -8,7 +8,13 @@ time_usec) and the time base of every stream rate. Protocol retries (mission upl
 clock, because the ground station lives in real time.
 
 Nothing here raises on bad input: malformed datagrams, unknown messages and socket errors are
-counted (``stats``) and show up in SYS_STATUS.errors_comm / drop_rate_comm.
+counted (``stats``, per kind in ``errors``) and show up in SYS_STATUS.errors_comm / drop_rate_comm,
+with one STATUSTEXT on the first of each kind. Each datagram is parsed on its own (a truncated frame
+cannot swallow the next datagram), at most MAX_DATAGRAM bytes of it, and ``poll`` stops after
+POLL_MAX_DATAGRAMS datagrams or POLL_BUDGET_S of work (the rest waits in the socket): a flood can
+slow the ground station's answers, never the control loop. Per peer, accepted messages are limited
+to FLOOD_RATE a second (token bucket); a peer becomes a telemetry destination only after a message
+that parsed (and, on a signed link, passed the signature check: fc/signing.py).
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fc import commander as C
 from fc import mission as M
+from fc import signing as SG
 from fc.params import ParamError
 
 ML = mavlink
@@ -65,6 +72,41 @@ UPLOAD_RETRY_S = 0.5  # wall clock
 UPLOAD_RETRIES = 6
 MAX_PEERS = 16
 STATUSTEXT_LEN = 50
+# hostile input (docs/ROBUSTNESS.md)
+MAX_DATAGRAM = 2048  # bytes parsed per datagram (a MAVLink 2 frame is at most 280); larger: dropped
+POLL_MAX_DATAGRAMS = 64  # per poll() call, all sockets
+POLL_BUDGET_S = 0.001  # wall time per poll() call
+FLOOD_RATE = 400.0  # accepted messages per second and peer (token bucket) ...
+FLOOD_BURST = 800.0  # ... with this burst (a parameter download or mission upload fits)
+PARAM_LIST_MIN_S = 1.0  # PARAM_REQUEST_LIST answered at most this often per peer (it sends ~170)
+SUMMARY_S = 10.0  # wall seconds between "N bad packets" summaries while errors keep coming
+MSG_SETUP_SIGNING = 256
+
+# kind -> (what the first STATUSTEXT says, counts as a communication error)
+RX_KINDS = {
+    "garbage": ("bytes that are not MAVLink", True),
+    "bad_crc": ("frame with a bad CRC", True),
+    "bad_length": ("frame with a wrong length", True),
+    "truncated": ("truncated frame", True),
+    "bad_header": ("frame with unknown incompatibility flags", True),
+    "unknown_id": ("unknown message id", True),
+    "oversize": ("datagram too large", True),
+    "flood": ("flood: messages over the rate limit dropped", True),
+    "unsigned": ("unsigned message on a signed link (ignored)", True),
+    "bad_signature": ("message with a bad signature", True),
+    "replay": ("replayed or old signed message", True),
+    "handler_error": ("message that could not be handled", True),
+    "mavlink1": ("MAVLink 1 frame (accepted)", False),
+    "foreign_target": ("message for another system (ignored)", False),
+}
+KNOWN_COMMANDS = frozenset((
+    ML.MAV_CMD_COMPONENT_ARM_DISARM, ML.MAV_CMD_NAV_TAKEOFF, ML.MAV_CMD_NAV_LAND, ML.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    ML.MAV_CMD_DO_SET_MODE, ML.MAV_CMD_DO_REPOSITION, ML.MAV_CMD_MISSION_START, ML.MAV_CMD_DO_SET_MISSION_CURRENT,
+    ML.MAV_CMD_DO_GRIPPER, ML.MAV_CMD_DO_CHANGE_SPEED, ML.MAV_CMD_SET_MESSAGE_INTERVAL,
+    ML.MAV_CMD_GET_MESSAGE_INTERVAL, ML.MAV_CMD_REQUEST_MESSAGE, ML.MAV_CMD_GET_HOME_POSITION,
+    ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES))
+SIGNING_KINDS = ("unsigned", "bad_signature", "replay")
+FLOOD_KINDS = ("flood", "oversize")
 
 
 def _f(v: float) -> float:
@@ -96,10 +138,12 @@ def _sockaddr(ep) -> tuple[str, int]:
 @dataclass
 class _Peer:
     addr: tuple
-    parser: mavlink.MAVLink
     last_rx: float = 0.0
     sysid: int = 0
     compid: int = 0
+    tokens: float = FLOOD_BURST
+    t_tokens: float = 0.0
+    last_param_list: float = -1e9
 
 
 @dataclass
@@ -116,8 +160,12 @@ class _Upload:
 class _Link:
     """One UDP socket: its peers, its encoder (sequence numbers), its message intervals."""
 
-    def __init__(self, endpoint, sysid: int, compid: int, bind_host: str):
+    def __init__(self, endpoint, sysid: int, compid: int, bind_host: str, index: int = 0):
         self.endpoint = _sockaddr(endpoint)
+        self.index = index
+        # MAVLink 2 signing of this link (fc.signing.LinkSigning; None: unsigned, the default)
+        self.signing: SG.LinkSigning | None = getattr(endpoint, "signing", None)
+        self.parser = self._new_parser(sysid, compid)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
@@ -132,9 +180,19 @@ class _Link:
         self.next_due: dict[int, int] = {}
         self.upload: _Upload | None = None
 
+    @staticmethod
+    def _new_parser(sysid: int, compid: int) -> mavlink.MAVLink:
+        p = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        p.robust_parsing = True  # no key here: signatures are checked by fc.signing
+        return p
+
     @property
     def local_port(self) -> int:
         return self.sock.getsockname()[1]
+
+    @property
+    def signed(self) -> bool:
+        return self.signing is not None and self.signing.enabled
 
     def destinations(self) -> list[tuple]:
         dests = [self.endpoint]
@@ -152,11 +210,20 @@ class GcsServer:
         self.core = core
         self.sysid = sysid
         self.compid = compid
-        self.links = [_Link(ep, sysid, compid, bind_host) for ep in endpoints]
+        self.links = [_Link(ep, sysid, compid, bind_host, i) for i, ep in enumerate(endpoints)]
         self.stats = {"rx_packets": 0, "rx_errors": 0, "rx_dropped": 0, "tx_packets": 0, "tx_errors": 0}
+        self.errors: dict[str, int] = {k: 0 for k in RX_KINDS}  # per kind (RX_KINDS)
+        self.rx_datagrams = 0
+        self._told: set[str] = set()
+        self._summary_wall = 0.0
+        self._summary_errors = 0
+        self._drop_base = (0, 0)  # (packets, errors) at the last SYS_STATUS: drop_rate of the interval
+        self._drop_rate = 0
+        self.hil_errors = None  # host hook: () -> bad + foreign HIL datagrams (fc/daemon.py sets it)
         self.tx_errno: dict[int, int] = {}
         self.now_us = 0
         self._last_tick_us: int | None = None
+        self._next_stream_us: int | None = None  # earliest next_due of any stream (None: scan at once)
         self._home_sent_version = -1
         self._mission_sent = (-1, -1)
         self._param_from_link: str | None = None
@@ -183,6 +250,7 @@ class GcsServer:
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             "REQUEST_DATA_STREAM": lambda link, peer, msg: None,  # MAVProxy: ignored, streams are on
+            "SETUP_SIGNING": self._on_setup_signing,
         }
         self._builders = {
             ML.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -221,11 +289,16 @@ class GcsServer:
     def _send(self, link: _Link, msg, dest: tuple | None = None) -> None:
         if msg is None:
             return
+        sg = link.signing
+        if sg is not None:
+            sg.prepare(link.enc)  # signed while the link has a key (telemetry keeps flowing, signed)
         try:
             buf = msg.pack(link.enc)
         except Exception:  # a value out of its field's range: a bug, but never fatal
             self.stats["tx_errors"] += 1
             return
+        if sg is not None:
+            sg.after_send(link.enc)
         link.enc.seq = (link.enc.seq + 1) % 256
         for d in ([dest] if dest is not None else link.destinations()):
             try:
@@ -240,57 +313,144 @@ class GcsServer:
             self._send(link, builder(link))
 
     # --- receive ------------------------------------------------------------------------------
-    def poll(self, now_us: int) -> int:
-        """Read every pending datagram on every socket and handle it. Returns packets handled."""
+    def poll(self, now_us: int, budget_s: float = POLL_BUDGET_S) -> int:
+        """Read pending datagrams (at most POLL_MAX_DATAGRAMS, at most ``budget_s`` of wall time:
+        the rest stays queued for the next call) and handle them. Returns messages handled."""
         self.now_us = now_us
         n = 0
+        count = 0
+        pc = time.perf_counter
+        end = pc() + budget_s
         for link in self.links:
-            for _ in range(256):  # bounded: never starve the control loop
+            while count < POLL_MAX_DATAGRAMS:
                 try:
                     data, addr = link.sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # ICMP port unreachable from a closed peer, etc.
                     self.stats["rx_dropped"] += 1
+                    count += 1
                     continue
+                count += 1
                 n += self._datagram(link, data, addr)
+                if pc() > end:
+                    count = POLL_MAX_DATAGRAMS
         self._flush(now_us)
         return n
 
-    def _datagram(self, link: _Link, data: bytes, addr: tuple) -> int:
+    def _error(self, kind: str, addr=None, detail: str = "") -> None:
+        """Count one rejected input of ``kind`` (RX_KINDS); a STATUSTEXT the first time."""
+        self.errors[kind] = self.errors.get(kind, 0) + 1
+        what, is_error = RX_KINDS.get(kind, (kind, True))
+        if is_error:
+            self.stats["rx_errors"] += 1
+        if kind not in self._told:
+            self._told.add(kind)
+            src = f" from {addr[0]}:{addr[1]}" if addr else ""
+            self.statustext(C.SEV_WARNING if is_error else C.SEV_INFO,
+                            f"GCS link: {what}{src}{(' (' + detail + ')') if detail else ''}"
+                            + ("; counted in SYS_STATUS errors" if is_error else ""))
+
+    @staticmethod
+    def _bad_kind(reason: str) -> str:
+        r = reason.lower()
+        if "crc" in r:
+            return "bad_crc"
+        if "length" in r:
+            return "bad_length"
+        if "incompat" in r:
+            return "bad_header"
+        return "garbage"
+
+    def _admit(self, peer: _Peer, now: float) -> bool:
+        """Token bucket per peer: FLOOD_RATE messages a second, FLOOD_BURST at once."""
+        tk = peer.tokens + (now - peer.t_tokens) * FLOOD_RATE
+        peer.t_tokens = now
+        if tk > FLOOD_BURST:
+            tk = FLOOD_BURST
+        if tk < 1.0:
+            peer.tokens = tk
+            return False
+        peer.tokens = tk - 1.0
+        return True
+
+    def _peer(self, link: _Link, addr: tuple, now: float) -> _Peer:
         peer = link.peers.get(addr)
         if peer is None:
             if len(link.peers) >= MAX_PEERS:
                 oldest = min(link.peers.values(), key=lambda p: p.last_rx)
                 del link.peers[oldest.addr]
-            parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
-            parser.robust_parsing = True
-            peer = link.peers[addr] = _Peer(addr, parser)
-        peer.last_rx = time.monotonic()
-        try:
-            msgs = peer.parser.parse_buffer(data) or []
-        except Exception:
-            self.stats["rx_errors"] += 1
+            peer = link.peers[addr] = _Peer(addr, t_tokens=now)
+        peer.last_rx = now
+        return peer
+
+    def _datagram(self, link: _Link, data: bytes, addr: tuple) -> int:
+        self.rx_datagrams += 1
+        if len(data) > MAX_DATAGRAM:
+            self._error("oversize", addr, f"{len(data)} bytes")
             return 0
+        parser = link.parser
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pragma: no cover - robust_parsing does not raise; never die on input
+            msgs = []
+            self._error("garbage", addr)
+            link.parser = parser = link._new_parser(self.sysid, self.compid)
+        if parser.buf_len() > 0:  # a frame cut off at the end of the datagram: never glue datagrams
+            self._error("truncated", addr)
+            link.parser = link._new_parser(self.sysid, self.compid)
         n = 0
+        now = time.monotonic()
+        peer = link.peers.get(addr)
+        sg = link.signing if link.signed else None
         for msg in msgs:
-            t = msg.get_type()
-            if t == "BAD_DATA" or t.startswith("UNKNOWN"):
-                self.stats["rx_errors"] += 1 if t == "BAD_DATA" else 0
+            mid = msg.get_msgId()
+            if mid < 0:  # MAVLink_bad_data (-1) or MAVLink_unknown (-2: an id not in the dialect)
+                t = msg.get_type()
+                if t.startswith("UNKNOWN"):
+                    self._error("unknown_id", addr, t[8:] and f"id {t[8:]}")
+                else:
+                    self._error(self._bad_kind(getattr(msg, "reason", "")), addr)
+                continue
+            hdr = msg.get_header()
+            if hdr.mlen > type(msg).unpacker.size:  # longer than the message: not what it claims to be
+                self._error("bad_length", addr, f"{msg.get_type()} {hdr.mlen} bytes")
                 continue
             if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
                 continue  # our own echo
+            v1 = msg.get_msgbuf()[0] == 0xFE
+            if sg is not None:
+                r = sg.verify(msg)
+                if r != SG.OK:
+                    if r == SG.PRESENCE:  # an unsigned HEARTBEAT: telemetry to it, nothing more
+                        if peer is None or peer.addr != addr:
+                            peer = self._peer(link, addr, now)
+                        peer.last_rx = now
+                    elif r != SG.ALLOWED:
+                        self._error(r, addr, msg.get_type())
+                    continue
+            if v1:
+                self._error("mavlink1", addr, msg.get_type())
+            if peer is None:
+                peer = self._peer(link, addr, now)
+            else:
+                peer.last_rx = now
+            if not self._admit(peer, now):
+                self._error("flood", addr, f"more than {FLOOD_RATE:g} messages/s")
+                continue
             self.stats["rx_packets"] += 1
             peer.sysid, peer.compid = msg.get_srcSystem(), msg.get_srcComponent()
-            h = self._handlers.get(t)
+            h = self._handlers.get(msg.get_type())
             if h is None:
                 continue
             if not self._targets_us(msg):
+                if mid != ML.MAVLINK_MSG_ID_HEARTBEAT:
+                    self._error("foreign_target", addr, msg.get_type())
                 continue
             try:
                 h(link, peer, msg)
             except Exception:  # a handler bug must not take the vehicle down
-                self.stats["rx_errors"] += 1
+                self._error("handler_error", addr, msg.get_type())
             n += 1
         return n
 
@@ -309,18 +469,25 @@ class GcsServer:
         if self._last_tick_us is not None and now_us + 1_000_000 < self._last_tick_us:
             for l in self.links:  # the clock restarted (a new simulation): restart the schedule
                 l.next_due.clear()
+            self._next_stream_us = None
         self._last_tick_us = now_us
         self.now_us = now_us
         self._flush(now_us)
-        for link in self.links:
-            for mid, builder in self._builders.items():
-                iv = self._interval_us(link, mid)
-                if iv <= 0:
-                    continue
-                due = link.next_due.get(mid)
-                if due is None or now_us >= due:
-                    link.next_due[mid] = (now_us if due is None or now_us - due > iv else due) + iv
-                    self._send(link, builder(link))
+        nxt = self._next_stream_us
+        if nxt is None or now_us >= nxt:  # O(1) per call while no stream is due
+            nxt = None
+            for link in self.links:
+                for mid, builder in self._builders.items():
+                    iv = self._interval_us(link, mid)
+                    if iv <= 0:
+                        continue
+                    due = link.next_due.get(mid)
+                    if due is None or now_us >= due:
+                        due = link.next_due[mid] = (now_us if due is None or now_us - due > iv else due) + iv
+                        self._send(link, builder(link))
+                    if nxt is None or due < nxt:
+                        nxt = due
+            self._next_stream_us = nxt
         self._upload_timeouts()
 
     def _interval_us(self, link: _Link, mid: int) -> int:
@@ -409,11 +576,27 @@ class GcsServer:
             healthy |= AHRS_BIT
         if c.preflight_check()[0]:
             healthy |= PREARM_BIT
-        rx = self.stats["rx_packets"] + self.stats["rx_errors"]
-        drop = int(10000 * self.stats["rx_errors"] / rx) if rx else 0
+        # drop_rate_comm: errors among everything received since the previous SYS_STATUS (c%)
+        ok, bad = self.stats["rx_packets"], self.stats["rx_errors"]
+        if self.hil_errors is not None:  # the host's HIL link counts too ("dropped packets on all links")
+            try:
+                bad += int(self.hil_errors())
+            except Exception:  # noqa: BLE001 - telemetry must not fail on a host hook
+                pass
+        d_ok, d_bad = ok - self._drop_base[0], bad - self._drop_base[1]
+        if d_ok + d_bad > 0:
+            self._drop_rate = min(10000, int(10000 * d_bad / (d_ok + d_bad)))
+            self._drop_base = (ok, bad)
+        e = self.errors
+        sig = sum(e[k] for k in SIGNING_KINDS)  # errors_count1: signing rejects
+        refused = getattr(c, "refused", 0)  # errors_count2: commands / setpoints / params refused for their values
+        flood = sum(e[k] for k in FLOOD_KINDS)  # errors_count3: flood and oversize drops
+        est = getattr(self.core, "estimator", None)
+        sensor = getattr(est, "rejected", 0) + getattr(est, "gps_rejected", 0)  # errors_count4: sensor samples rejected
+        u16 = lambda v: min(int(v), 65535)  # noqa: E731
         # load 0, battery unknown (voltage UINT16_MAX, current -1, remaining -1)
-        return link.enc.sys_status_encode(present, enabled, healthy, 0, 65535, -1, -1, min(drop, 10000),
-                                          min(self.stats["rx_errors"], 65535), 0, 0, 0, 0)
+        return link.enc.sys_status_encode(present, enabled, healthy, 0, 65535, -1, -1, self._drop_rate,
+                                          u16(bad), u16(sig), u16(refused), u16(flood), u16(sensor))
 
     def _gps_raw_int(self, link):
         g = C._get(self.core, "gps", "last_gps", default=None)
@@ -529,6 +712,37 @@ class GcsServer:
             return  # another vehicle or component, not a ground station
         self.commander.gcs_heartbeat(self.now_us)
 
+    def _on_setup_signing(self, link, peer, msg):
+        """SETUP_SIGNING (256): honoured only on a link that is signed (this message passed its
+        signature check to get here) or started with --signing-setup; a key of all zeros with
+        timestamp 0 turns signing off (MAVLink). The new key is written back to the link's key file."""
+        sg = link.signing
+        if sg is None or not (sg.enabled or sg.accept_setup):
+            self.statustext(C.SEV_WARNING, "SETUP_SIGNING refused: this link is not signed and was not "
+                            "started with --signing-setup")
+            return
+        key = bytes(int(b) & 0xFF for b in msg.secret_key)
+        if len(key) != 32:
+            self.statustext(C.SEV_WARNING, "SETUP_SIGNING refused: the key is not 32 bytes")
+            return
+        if not any(key) and msg.initial_timestamp != 0:
+            self.statustext(C.SEV_WARNING, "SETUP_SIGNING refused: an all-zero key (with timestamp 0 it "
+                            "turns signing off)")
+            return
+        if not any(key):
+            sg.set_key(None)
+            self.statustext(C.SEV_WARNING, f"Signing disabled on ground-station link {link.index}")
+        else:
+            sg.set_key(key, msg.initial_timestamp)
+            saved = ""
+            if sg.path:
+                try:
+                    SG.save_key(sg.path, key, sg.key_hex)
+                    saved = f", saved to {sg.path}"
+                except OSError as exc:
+                    saved = f" (not saved: {exc.strerror})"
+            self.statustext(C.SEV_NOTICE, f"Signing key set on ground-station link {link.index}{saved}")
+
     def _on_timesync(self, link, peer, msg):
         if msg.tc1 == 0:
             self._send(link, link.enc.timesync_encode(self.now_us * 1000, msg.ts1), peer.addr)
@@ -590,13 +804,17 @@ class GcsServer:
         c = self.commander
         now = self.now_us
         p1, p2, p3, p4, p5, p6, p7 = (_f(v) for v in p)
+        if cmd in KNOWN_COMMANDS:
+            for k, v in enumerate((p1, p2, p3, p4, p5, p6, p7), 1):
+                if math.isinf(v):  # never meaningful in MAVLink (NaN means 'unset' in places; inf nowhere)
+                    return c.refuse(f"Command {cmd}", f"param{k} is infinite")[0], None
         if cmd == ML.MAV_CMD_COMPONENT_ARM_DISARM:
             force = any(abs(p2 - f) < 0.5 for f in C.FORCE_MAGIC) if math.isfinite(p2) else False
             if p1 == 1.0:
                 return c.arm(now, force)[0], None
             if p1 == 0.0:
                 return c.disarm(now, force)[0], None
-            return c._deny("Arming", f"param1 {p1:g} (use 1 arm, 0 disarm)")[0], None
+            return c.refuse("Arming", f"param1 {p1:g} (use 1 arm, 0 disarm)")[0], None
         if cmd == ML.MAV_CMD_NAV_TAKEOFF:
             alt = p7
             if frame in (M.FRAME_GLOBAL, M.FRAME_GLOBAL_INT) and math.isfinite(alt) and c.home is not None:
@@ -607,7 +825,11 @@ class GcsServer:
         if cmd == ML.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return c.rtl(now)[0], None
         if cmd == ML.MAV_CMD_DO_SET_MODE:
-            base = int(p1) if math.isfinite(p1) else 0
+            if not (math.isfinite(p2) and math.isfinite(p3 if p3 == p3 else 0.0)):
+                return c.refuse("Mode change", f"mode {p2:g}/{p3:g} is not a number")[0], None
+            if not (0 <= p2 <= 255 and (p3 != p3 or 0 <= p3 <= 255)):
+                return c.refuse("Mode change", f"mode {p2:g}/{p3:g} out of range")[0], None
+            base = int(p1) if math.isfinite(p1) and 0 <= p1 <= 255 else 0
             if not (base & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and not (math.isfinite(p2) and p2 > 0):
                 return c._deny("Mode change", "only PX4 custom modes are supported")[0], None
             # the armed bit of p1 is ignored: DO_SET_MODE never arms or disarms
@@ -624,7 +846,7 @@ class GcsServer:
             return c.mission_start(p1, now)[0], None
         if cmd == ML.MAV_CMD_DO_SET_MISSION_CURRENT:
             if not math.isfinite(p1) or not c.set_mission_current(int(p1)):
-                return c._deny("Set mission item", f"no item {p1:g}")[0], None
+                return c.refuse("Set mission item", f"no item {p1:g}")[0], None
             return C.ACCEPTED, None
         if cmd == ML.MAV_CMD_DO_GRIPPER:
             return c.set_gripper(int(p2) if math.isfinite(p2) else -1)[0], None
@@ -642,6 +864,7 @@ class GcsServer:
             else:
                 link.interval_us[mid] = max(iv, 1000)  # at most 1 kHz
             link.next_due.pop(mid, None)
+            self._next_stream_us = None  # the schedule changed: scan at the next tick
             return C.ACCEPTED, None
         if cmd == ML.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p1) if math.isfinite(p1) else -1
@@ -681,6 +904,11 @@ class GcsServer:
                    peer.addr)
 
     def _on_param_request_list(self, link, peer, msg):
+        now = time.monotonic()
+        if now - peer.last_param_list < PARAM_LIST_MIN_S:
+            self._error("flood", peer.addr, "PARAM_REQUEST_LIST repeated")
+            return  # ~170 replies each: a repeat flood would be an amplifier
+        peer.last_param_list = now
         for name in self.store.names():
             self._send(link, self._param_value(link, name), peer.addr)
 
@@ -703,12 +931,13 @@ class GcsServer:
         name = name.rstrip("\x00")
         if name not in self.store:
             self._param_error(link, peer, name, -1, ML.MAV_PARAM_ERROR_DOES_NOT_EXIST)
-            self.statustext(C.SEV_ERROR, f"Param {name}: unknown")
+            self.statustext(C.SEV_ERROR, f"Param {name!r}: unknown"[:120])
             return
         self._param_from_link = name
         try:
             self.store.set(name, msg.param_value)
         except ParamError as exc:
+            self.commander.refused = getattr(self.commander, "refused", 0) + 1
             # not applied: PARAM_ERROR (MAVSDK fails at once instead of retrying), then the old value
             self._param_error(link, peer, name, self.store.index(name), ML.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
             self._send(link, self._param_value(link, name), peer.addr)
@@ -772,6 +1001,8 @@ class GcsServer:
             item = M.MissionItem(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
                                  msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z, mtype)
         result, why = M.validate_item(item)
+        if result == M.MISSION_ACCEPTED:
+            result, why = self._item_envelope(item)
         if result != M.MISSION_ACCEPTED:
             link.upload = None
             self._mission_ack(link, peer, result)
@@ -789,8 +1020,42 @@ class GcsServer:
         self.statustext(C.SEV_INFO, f"Mission uploaded: {up.count} items")
         self._flush(self.now_us)
 
+    def _item_envelope(self, item) -> tuple[int, str]:
+        """Hostile values and the flight envelope (fc/envelope.py) for one uploaded mission item:
+        an infinite parameter, a non-finite hold / acceptance radius, or a target outside
+        GF_MAX_HOR_DIST / GF_MAX_VER_DIST of home (known once there is a GPS origin; otherwise the
+        mission start checks it) -> the upload is refused with the reason."""
+        c = self.commander
+        for k, v in enumerate((item.param1, item.param2, item.param3, item.param4, item.z), 1):
+            if math.isinf(v):
+                c.refused = getattr(c, "refused", 0) + 1
+                return M.MISSION_DENIED, f"item {item.seq}: {'altitude' if k == 5 else f'param{k}'} is infinite"
+        if item.is_nav and abs(item.z) > 1e5:
+            c.refused = getattr(c, "refused", 0) + 1
+            return M.MISSION_DENIED, f"item {item.seq}: altitude {item.z:.3g} m is not plausible"
+        frame = c.frame if hasattr(c, "item_outside") else None
+        if frame is not None and item.is_nav and item.frame in M.GLOBAL_FRAMES:
+            home_alt = c.home.alt if c.home and math.isfinite(c.home.alt) else frame.alt0
+            why = c.item_outside(item, frame, home_alt)
+            if why:
+                return M.MISSION_DENIED, why
+        if item.command == M.DO_CHANGE_SPEED and math.isfinite(item.param2) and hasattr(c, "env"):
+            _, said = c.env.clamp_speed(item.param2)
+            if said:
+                self.statustext(C.SEV_WARNING, f"Mission item {item.seq}: {said} when flown")
+        return M.MISSION_ACCEPTED, ""
+
     def _upload_timeouts(self):
         now = time.monotonic()
+        if now - self._summary_wall >= SUMMARY_S:  # a summary while errors keep coming (wall clock)
+            bad = self.stats["rx_errors"]
+            if bad > self._summary_errors and self._summary_wall > 0:
+                top = sorted(((v, k) for k, v in self.errors.items() if v and RX_KINDS[k][1]), reverse=True)[:3]
+                self.statustext(C.SEV_WARNING, f"GCS link: {bad - self._summary_errors} bad packets in "
+                                f"{now - self._summary_wall:.0f} s ("
+                                + ", ".join(f"{k} {v}" for v, k in top) + " in total)")
+            self._summary_wall = now
+            self._summary_errors = bad
         for link in self.links:
             up = link.upload
             if up is None or now - up.last_tx < UPLOAD_RETRY_S:

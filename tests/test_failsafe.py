@@ -1,0 +1,283 @@
+"""Failsafes, one test each, in-process (bench/rig.py: the simulator's World + the fc's FlightCore and
+Commander stepped as the daemon steps them). Judged by ground truth: every failsafe ends in its safe
+state (HOLD, or landed and disarmed / motors stopped) within its documented bound of simulated
+time (docs/ROBUSTNESS.md), without flipping or flying away. The real-time daemon path of the
+sensor-loss failsafe runs against real processes in test_robust_realtime.py."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.rig import Event, Rig, hover_scenario  # noqa: E402
+from fc.failsafe import BlindLanding  # noqa: E402
+
+BASE = str(ROOT / "scenarios" / "robust_hover.toml")
+
+
+def flying(events=(), params=None, alt=1.0) -> Rig:
+    r = Rig(hover_scenario(BASE, events=events), params=params)
+    r.take_off(alt)
+    return r
+
+
+def after(r: Rig, t0: float, key: str):
+    i = next(i for i, t in enumerate(r.track.t) if t >= t0)
+    return getattr(r.track, key)[i:]
+
+
+def record(r: Rig, name: str) -> dict:
+    recs = [h for h in r.c.fs.history if h["name"] == name]
+    assert recs, f"failsafe {name} did not trigger: {r.texts()[-6:]}"
+    return recs[0]
+
+
+def assert_landed_safely(r: Rig, t0: float, max_tilt_deg: float = 15.0, max_dist_m: float = 1.0):
+    assert not r.c.armed, r.texts()[-6:]
+    assert r.alt < 0.05 and r.world.truth.vz ** 2 < 1e-4  # on the ground, at rest
+    assert max(after(r, t0, "tilt_deg")) < max_tilt_deg  # never flipped
+    assert max(after(r, t0, "dist")) < max_dist_m  # never flew away
+
+
+def test_parameters_have_px4_names_and_defaults():
+    from fc.params import default_store
+
+    s = default_store()
+    assert s.get("NAV_DLL_ACT") == 0 and s.get("COM_DL_LOSS_T") == 10.0  # PX4: off, 10 s
+    assert s.get("COM_OF_LOSS_T") == 0.5
+    for name in ("COM_DLL_LAND_T", "COM_SNS_LOSS_T", "COM_SNS_BAD_T", "COM_POS_FS_DELAY", "COM_EST_ZREC_T",
+                 "COM_EST_ALT_ERR", "COM_MHAT_BND_T", "COM_THR_SAT_T", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"):
+        assert name in s and len(name) <= 16
+
+
+# --- data link -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("act,mode", [(1, "HOLD"), (3, "LAND")])
+def test_data_link_lost(act, mode):
+    r = flying(params={"NAV_DLL_ACT": act, "COM_DL_LOSS_T": 2.0, "COM_DLL_LAND_T": 3.0})
+    r.c.gcs_heartbeat(r.c.now_us)  # a ground station was there ...
+    t0 = r.t  # ... and goes silent now
+    assert r.run(10.0, lambda: r.c.fs.history)
+    rec = record(r, "data_link_lost")
+    assert r.c.mode == mode
+    assert rec["wall"] - t0 == pytest.approx(2.0, abs=0.05)  # COM_DL_LOSS_T (the rig's clock = sim time)
+    r.run(30.0, lambda: not r.c.armed)
+    texts = r.texts()
+    assert any(t.startswith("Data link lost") for t in texts)
+    if act == 1:
+        assert "Data link still lost: LAND" in texts  # after COM_DLL_LAND_T of HOLD
+    # bound: COM_DL_LOSS_T (+ COM_DLL_LAND_T) + the landing from 1 m (+ COM_DISARM_LAND)
+    assert rec["safe_wall"] - rec["wall"] < (3.0 if act == 1 else 0.0) + 1.0 / 0.4 + 2.0 + 3.0
+    assert_landed_safely(r, t0)
+
+
+def test_data_link_loss_is_off_by_default_and_judged_on_the_wall_clock():
+    r = flying()
+    r.c.gcs_heartbeat(r.c.now_us)
+    r.run(15.0)  # 15 s without a heartbeat, NAV_DLL_ACT 0 (PX4's default): nothing happens
+    assert r.c.mode == "HOLD" and r.c.armed and not r.c.fs.history
+    r.store.set("NAV_DLL_ACT", 3)
+    r.c.gcs_heartbeat(r.c.now_us)
+    r.c.clock = lambda: 0.0  # a fast simulation, but no wall time passes: the link is not lost
+    r.run(15.0)
+    assert r.c.mode == "HOLD" and not r.c.fs.history
+
+
+def test_data_link_regained_keeps_holding():
+    r = flying(params={"NAV_DLL_ACT": 1, "COM_DL_LOSS_T": 2.0, "COM_DLL_LAND_T": 5.0})
+    r.c.gcs_heartbeat(r.c.now_us)
+    assert r.run(5.0, lambda: r.c.fs.history)
+    r.run(1.0)
+    for _ in range(16):  # the ground station is back (1 Hz... here 2 Hz) before COM_DLL_LAND_T
+        r.c.gcs_heartbeat(r.c.now_us)
+        r.run(0.5)
+    assert r.c.mode == "HOLD" and r.c.in_air and "Data link regained" in r.texts()
+
+
+# --- offboard --------------------------------------------------------------------------------------
+def test_offboard_setpoints_stop_hold():
+    r = flying()
+    c = r.c
+    for _ in range(5):
+        c.offboard_setpoint(c.now_us, 1, 2552, 0.5, 0.0, -1.2, 0, 0, 0, 0, 0)
+        r.run(0.1)
+    assert c.set_mode_name("OFFBOARD")[0] == 0
+    for _ in range(30):
+        c.offboard_setpoint(c.now_us, 1, 2552, 0.5, 0.0, -1.2, 0, 0, 0, 0, 0)
+        r.run(0.1)
+    t0 = r.t
+    assert r.run(2.0, lambda: c.mode == "HOLD")
+    rec = record(r, "offboard_lost")
+    assert rec["wall"] - t0 <= 0.5 + 0.01  # COM_OF_LOSS_T; HOLD is the safe state at once
+    r.run(3.0)
+    assert c.armed and c.in_air and abs(r.alt - 1.2) < 0.15
+
+
+# --- sensors ---------------------------------------------------------------------------------------
+def _nan_imu(s):
+    s.ax = math.nan
+    s.gy = math.inf
+    return s
+
+
+def _blind_bound(r: Rig, rec: dict) -> float:
+    return r.store.get("COM_SNS_BAD_T") + BlindLanding(1.0, 0.0, r.store.get("MPC_LAND_SPEED")).duration_s + 0.1
+
+
+def test_unusable_imu_samples_blind_landing_then_motors_off():
+    r = flying()
+    t0 = r.t
+    rejected0 = r.core.estimator.rejected
+    r.corrupt = _nan_imu
+    assert r.run(15.0, lambda: not r.c.armed)
+    rec = record(r, "sensor_bad")
+    assert rec["wall"] - t0 == pytest.approx(r.store.get("COM_SNS_BAD_T"), abs=0.01)
+    assert rec["safe_wall"] - t0 < _blind_bound(r, rec)
+    assert r.core.estimator.rejected > rejected0  # the estimator refused them (coasting meanwhile)
+    assert r.u == [0.0, 0.0, 0.0, 0.0]
+    assert any("blind landing" in t for t in r.texts()) and "Disarmed: blind landing complete, motors stopped" in r.texts()
+    assert_landed_safely(r, t0)
+
+
+def test_frozen_imu_samples_blind_landing():
+    r = flying()
+    t0 = r.t
+    frozen = {}
+
+    def freeze(s):
+        if not frozen:
+            frozen.update({k: getattr(s, k) for k in ("ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz",
+                                                        "pressure_alt_m", "abs_pressure_hpa")})
+        for k, v in frozen.items():
+            setattr(s, k, v)
+        return s  # time_usec still advances: only the content is stuck
+
+    r.corrupt = freeze
+    assert r.run(15.0, lambda: not r.c.armed)
+    rec = record(r, "sensor_frozen")
+    assert rec["safe_wall"] - t0 < _blind_bound(r, rec)
+    assert_landed_safely(r, t0)
+
+
+def test_resting_on_the_ground_is_not_frozen():
+    """Noise-free samples of a vehicle at rest are bit-identical too: no false alarm there."""
+    sc = hover_scenario(BASE)
+    from dataclasses import replace
+
+    from sim_bridge.sensors import NoiseConfig
+
+    r = Rig(replace(sc, noise=NoiseConfig()))
+    r.take_off(1.0)
+    assert r.c.land()[0] == 0
+    assert r.run(20.0, lambda: not r.c.armed)
+    assert not r.c.fs.history and "Disarmed: landed" in r.texts()
+
+
+def test_baro_lost_lands_on_the_accelerometer():
+    r = flying()
+    t0 = r.t
+
+    def no_baro(s):
+        s.pressure_alt_m = math.nan
+        return s
+
+    r.corrupt = no_baro
+    assert r.run(20.0, lambda: not r.c.armed)
+    rec = record(r, "altitude_lost")
+    assert rec["action"] == "LAND" and rec["wall"] - t0 < 0.6  # the estimator's 0.5 s baro timeout
+    assert rec["safe_wall"] - rec["wall"] < 1.0 / 0.4 + 2.0 + 3.0
+    assert_landed_safely(r, t0)
+
+
+def test_gps_lost_lands():
+    r = flying()
+    t0 = r.t
+    r.gps_drop = lambda t: t >= t0
+    assert r.run(20.0, lambda: not r.c.armed)
+    rec = record(r, "position_lost")
+    assert rec["wall"] - t0 < 1.0 + r.store.get("COM_POS_FS_DELAY") + 0.15
+    assert_landed_safely(r, t0)
+
+
+def test_nonfinite_estimate_blind_landing():
+    r = flying()
+    t0 = r.t
+    real = r.core.estimate
+
+    def broken(s):
+        e = real(s)
+        e.z = math.nan
+        return e
+
+    r.core.estimate = broken
+    assert r.run(15.0, lambda: not r.c.armed)
+    rec = record(r, "estimate_nonfinite")
+    assert rec["wall"] - t0 < 0.01
+    assert_landed_safely(r, t0)
+
+
+# --- estimator, mass, thrust -------------------------------------------------------------------------
+def test_estimator_divergence_lands():
+    """An accelerometer bias beyond what the altitude observer learns: its recovery mode cycles (the
+    estimate is repeatedly lost), the divergence failsafe lands."""
+    r = flying()
+    t0 = r.t
+
+    def bias(s):
+        s.az -= 2.5
+        return s
+
+    r.corrupt = bias
+    assert r.run(40.0, lambda: not r.c.armed)
+    rec = record(r, "estimator_diverged")
+    assert rec["wall"] - t0 < 10.0  # 3 recoveries in 10 s at the latest
+    assert_landed_safely(r, t0)
+
+
+def test_mass_estimate_pinned_at_its_bound_lands():
+    r = Rig(hover_scenario(BASE, events=(Event(t=8.0, mass=0.75),)), params={"ASMC_M_MAX": 0.6})
+    r.take_off(1.0)
+    t0 = 8.0
+    assert r.run(30.0, lambda: not r.c.armed)
+    rec = record(r, "mass_pinned")
+    assert rec["wall"] - t0 < 1.0 + r.store.get("COM_MHAT_BND_T") + 3.0
+    assert_landed_safely(r, t0)
+
+
+def test_low_thrust_margin_refuses_climbs_and_lands():
+    r = Rig(hover_scenario(BASE, events=(Event(t=8.0, mass=1.05),)))  # heavier than the motors can lift
+    r.take_off(1.0)
+    assert r.run(10.0, lambda: r.c.fs.history)
+    rec = record(r, "thrust_margin")
+    assert r.c.mode == "LAND" and r.c.fs.no_climb
+    assert rec["wall"] - 8.0 < 2.0 * r.store.get("COM_THR_SAT_T") + 1.0
+    assert r.c.takeoff(2.0)[0] == 2  # DENIED: no climbing now
+    assert any("no climb" in t for t in r.texts()) and any("climbing refused" in t for t in r.texts())
+    assert r.run(20.0, lambda: not r.c.armed)
+    assert_landed_safely(r, 8.0, max_tilt_deg=10.0)
+
+
+def test_short_realtime_gap_coasts_and_recovers():
+    """--realtime: samples stop for less than COM_SNS_LOSS_T: the attitude is held on dead reckoning
+    and normal control resumes when they return (no failsafe)."""
+    r = flying()
+    t0 = r.t
+    r.drop = lambda t: t0 <= t < t0 + 0.3
+    r.run(5.0)
+    assert r.c.armed and r.c.mode == "HOLD" and not r.c.fs.history
+    assert max(after(r, t0, "tilt_deg")) < 5.0 and abs(r.alt - 1.0) < 0.15
+
+
+def test_realtime_sensor_stream_lost_blind_landing():
+    r = flying()
+    t0 = r.t
+    r.drop = lambda t: t >= t0
+    assert r.run(15.0, lambda: not r.c.armed)
+    rec = record(r, "sensor_lost")
+    assert rec["wall"] - t0 == pytest.approx(r.store.get("COM_SNS_LOSS_T"), abs=0.02)
+    assert rec["safe_wall"] - t0 < r.store.get("COM_SNS_LOSS_T") + BlindLanding(1.0, 0, 0.4).duration_s + 0.1
+    assert_landed_safely(r, t0)
