@@ -9,15 +9,11 @@ import argparse
 import math
 import sys
 
+from fc.cliutil import OneLineParser
+
 PROG = "fc"
 
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (SPEC: one clear line on stderr, exit 2)."""
-
-    def error(self, message: str):  # noqa: D401
-        print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
+_Parser = OneLineParser
 
 
 def _rate(text: str) -> float:

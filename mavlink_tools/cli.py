@@ -18,12 +18,12 @@ import math
 import sys
 import time
 
+from fc.cliutil import OneLineParser
+
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_TIMEOUT = 0, 1, 2, 3
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one clear line, exit 2
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+_Parser = OneLineParser  # one clear line, exit 2 (EXIT_USAGE)
 
 
 def _out(text: str = "") -> None:
