@@ -56,29 +56,13 @@ def pick_cpu(cpu) -> int | None:
     return int(cpu)
 
 
-def pin(pid: int, cpu: int) -> None:
-    """Every thread of process ``pid`` onto ``cpu`` (what ``taskset -a -p -c CPU PID`` does)."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        tids = [pid]
-    for tid in tids:
-        try:
-            os.sched_setaffinity(tid, {cpu})
-        except OSError:  # the thread has ended
-            pass
-
-
 def _lockstep_run(duration_s: float, log: bool, cpu: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "stats.json"
         args = ["--quiet", "--stats-file", str(stats)]
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args,
-                          sim_args=["--quiet"], log_dir=str(Path(tmp) / "logs") if log else None)
+                          sim_args=["--quiet"], log_dir=str(Path(tmp) / "logs") if log else None, cpu=cpu)
         with stack:
-            if cpu is not None:
-                for p in stack.procs:
-                    pin(p.pid, cpu)
             _take_off(stack)
             stack.wait_sim(timeout_s=duration_s * 2 + 60)
         return json.loads(stats.read_text())

@@ -7,7 +7,6 @@ NED; the fc's reference generator smooths them), as the SITL demo does through o
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -101,11 +100,3 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
         tr.truth = {k: b[:, i] for i, k in enumerate(TRUTH_KEYS)}
     return tr
 
-
-def altitude_up(trace: Trace) -> np.ndarray:
-    """True altitude, z up (m)."""
-    return -trace.truth["z"]
-
-
-def finite_or_none(x: float) -> float | None:
-    return float(x) if x is not None and math.isfinite(x) else None

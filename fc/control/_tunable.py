@@ -37,6 +37,9 @@ def _listener(ref: weakref.ref):
     return cb
 
 
+DT_MAX = 0.05  # s: a longer step (a stalled link) is integrated as this long
+
+
 class Tunable:
     """Mixin: binds parameters to attributes.
 
@@ -82,6 +85,25 @@ class Tunable:
 
     def _on_param_applied(self, attr: str) -> None:
         """Hook for immediate (non-slewed) changes."""
+
+    def _begin_step(self, est, ref, dt: float) -> float:
+        """The controllers' common preamble: refuse a non-finite input (NaN/Inf anywhere in the
+        estimate, the reference or dt; ``input_fault`` set, states untouched: the caller returns
+        its last wrench), clamp dt to DT_MAX, slew gains. Returns dt, or -1.0 on a fault."""
+        chk = (est.x + est.y + est.z + est.vx + est.vy + est.vz + est.roll + est.pitch + est.yaw
+               + est.p + est.q + est.r
+               + ref.x + ref.y + ref.z + ref.vx + ref.vy + ref.vz + ref.ax + ref.ay + ref.az
+               + ref.yaw + ref.yaw_rate + ref.yaw_acc + dt)
+        if chk - chk != 0.0 or not dt > 0.0:
+            self.input_fault = True
+            return -1.0
+        self.input_fault = False
+        if dt > DT_MAX:
+            dt = DT_MAX
+        self._running = True
+        if self._slewing:
+            self._slew(dt)
+        return dt
 
     def _slew(self, dt: float) -> None:
         """Move slewing gains toward their targets (called by update while ``_slewing``)."""

@@ -30,7 +30,6 @@ _sin = math.sin
 _cos = math.cos
 _sqrt = math.sqrt
 _tan = math.tan
-DT_MAX = 0.05
 
 
 class AsmcController(Tunable):
@@ -131,18 +130,9 @@ class AsmcController(Tunable):
         vz = est.vz
         roll = est.roll
         pitch = est.pitch
-        chk = (x + y + z + vx + vy + vz + roll + pitch + est.yaw + est.p + est.q + est.r
-               + ref.x + ref.y + ref.z + ref.vx + ref.vy + ref.vz + ref.ax + ref.ay + ref.az
-               + ref.yaw + ref.yaw_rate + ref.yaw_acc + dt)
-        if chk - chk != 0.0 or not dt > 0.0:
-            self.input_fault = True
+        dt = self._begin_step(est, ref, dt)
+        if dt < 0.0:
             return self.wrench
-        self.input_fault = False
-        if dt > DT_MAX:
-            dt = DT_MAX
-        self._running = True
-        if self._slewing:
-            self._slew(dt)
         # 1. altitude (z up inside AltitudeAsmc: z_up = -z_ned)
         cc = _cos(roll) * _cos(pitch)
         alt = self.alt

@@ -43,7 +43,6 @@ _atan = math.atan
 _exp = math.exp
 _rem = math.remainder
 DEG = math.pi / 180.0
-DT_MAX = 0.05
 I_FACTOR_RATE = 400.0 * DEG  # PX4: integral reduced for rate errors approaching 400 deg/s
 TINY = 1e-30  # decaying filter states below this are set to 0 (no subnormal floats)
 
@@ -205,18 +204,9 @@ class PidController(Tunable):
         p = est.p
         q = est.q
         r = est.r
-        chk = (x + y + z + vx + vy + vz + roll + pitch + yaw + p + q + r
-               + ref.x + ref.y + ref.z + ref.vx + ref.vy + ref.vz + ref.ax + ref.ay + ref.az
-               + ref.yaw + ref.yaw_rate + ref.yaw_acc + dt)
-        if chk - chk != 0.0 or not dt > 0.0:
-            self.input_fault = True
+        dt = self._begin_step(est, ref, dt)
+        if dt < 0.0:
             return self.wrench
-        self.input_fault = False
-        if dt > DT_MAX:
-            dt = DT_MAX
-        self._running = True
-        if self._slewing:
-            self._slew(dt)
         if dt != self._dt:
             self._dt = dt
             self._al_v = 1.0 - _exp(-TWO_PI * self.veld_lp * dt)
