@@ -297,23 +297,57 @@ def test_lyapunov_function_of_eq19_never_increases(eta):
     assert alt.m_hat == pytest.approx(m, rel=0.02)
 
 
-def test_lyapunov_derivative_is_exactly_minus_m_k_s2():
-    """dV/dt = -m K S^2 - m eta S sat(S/Phi) along the loop (PAPER-NOTES: exact for this law)."""
+def _lyap_rows(dt, seconds=2.0):
+    """(V, D) after every step of the exact altitude loop: V of eq. (19), D = -m K S^2 - m eta S sat."""
     st = store(ASMC_S_DZ=0.0, ASMC_M_MIN=0.01, ASMC_M_MAX=10.0, ASMC_Z_ETA=0.3, ASMC_U1_LPF=0.0)
     m, gamma = 0.686, st.get("ASMC_GAMMA")
-    dt = 1e-4
     rows = []
 
     def rec(t, z, dz, alt):
+        assert alt.adapting and not alt.u1_sat and not alt.tilt_clamped  # the exact law throughout
         zd, dzd, _ = _traj(t + dt)
         s = (dz - dzd) + alt.lam * (z - zd)
         mt = m - alt.m_hat
         sat = max(-1.0, min(1.0, s / alt.phi))
         rows.append((0.5 * m * s * s + mt * mt / (2.0 * gamma), -m * alt.K * s * s - m * alt.eta * s * sat))
 
-    _alt_loop(m, 0.486, 2.0, dt, st, _traj, record=rec)
-    for (v0, d0), (v1, d1) in list(zip(rows, rows[1:]))[100::500]:
-        assert (v1 - v0) / dt == pytest.approx(0.5 * (d0 + d1), rel=0.02, abs=1e-6)
+    _alt_loop(m, 0.486, seconds, dt, st, _traj, record=rec)
+    return rows
+
+
+def test_lyapunov_derivative_is_exactly_minus_m_k_s2():
+    """dV/dt = -m K S^2 - m eta S sat(S/Phi) along the loop (PAPER-NOTES: exact for this law).
+
+    The identity is exact in continuous time. The sampled loop (U1 held over the step, m_hat
+    updated by forward Euler with the S and w of the step's start) adds a first-order error: over a
+    step V's S-part sees S move while the m_tilde-part used S_k, which leaves about
+    ``-m_tilde w (S_mid - S_k) = m dS^2 dt / 2`` in dV/dt, plus terms of order
+    ``m (K + lam) |S dS| dt``. Against dV/dt itself that error is not small. V's rate is the
+    difference of the cancelling cross terms ``m S dS`` and ``m_tilde dm_hat / gamma`` (up to 1e2
+    times larger), and S crosses zero, where dV/dt -> 0 but ``m dS^2 dt / 2`` does not. So a
+    tolerance scaled by the cancelling terms would not hold either. At dt = 0.1 ms, t = 0.51 s, the
+    error is 9e-6 W against cross terms of 2e-3 W: 26 % of dV/dt at lam 1.5, K 5, 190 % with the
+    defaults. It halves with dt (measured at 0.2, 0.1, 0.05 ms).
+
+    So the check removes the discretisation error instead of tolerating it. It runs the same loop
+    at dt and dt/2, takes the difference quotient over the same interval h = 0.1 ms on both grids,
+    and forms the Richardson combination ``2 err(dt/2) - err(dt)`` (error O(dt^2)). That must be
+    within 1 % of dV/dt; seen: <= 0.2 %, 1e-8 W at the zero crossing. A wrong sign, a missing term
+    or a wrong gain in the adaptation or in U1 leaves an error that does not shrink with dt, and
+    fails (checked by breaking the law: the sign, the paper's regressor without -K S, no eta term,
+    gamma 10 % off, no tilt compensation).
+    """
+    h = 1e-4
+    coarse, fine = _lyap_rows(h), _lyap_rows(h / 2)
+    # coarse[i] is the state at t = (i + 1) h, fine[2 i + 1] the same instant
+    for i in range(99, len(coarse) - 1, 500):
+        (v0, d0), (v1, d1) = coarse[i], coarse[i + 1]
+        (w0, g0), (w1, g1) = fine[2 * i + 1], fine[2 * i + 3]
+        dv = 0.5 * (g0 + g1)  # trapezoid of -m K S^2 - m eta S sat over [t, t + h]
+        err_c = (v1 - v0) / h - 0.5 * (d0 + d1)
+        err_f = (w1 - w0) / h - dv
+        assert 2.0 * err_f - err_c == pytest.approx(0.0, abs=0.01 * abs(dv) + 1e-9), ((i + 1) * h, dv, err_c, err_f)
+        assert abs(err_f) <= 0.75 * abs(err_c) + 1e-9  # what is left at dt really is O(dt)
 
 
 def test_mass_estimate_converges_and_dead_zone_bounds_the_bias():
@@ -366,6 +400,13 @@ def test_adaptation_frozen_in_dead_zone_saturation_and_when_disabled():
 
 # ------------------------------------------------------------------------------------------
 # the benchmark case on the test model: +0.2 kg at 2 s while hovering at 1 m
+# Targets (docs/BENCHMARKS.md, from the issues): dip at most 0.15 m and at most half the PID's; m_hat
+# within 2 % at most 1.5 s after the change. Defaults measured here: dip 0.110 m (PID 0.617 m), m_hat
+# within 2 % 0.89 s after the step, the same at 250, 500 and 1000 Hz and for '+' and X.
+DIP_MAX = 0.15
+T2PCT_MAX = 1.5
+
+
 def _mass_step(ctrl, geometry="plus", rate=500.0):
     def add(q):
         q.m += 0.2
@@ -373,14 +414,19 @@ def _mass_step(ctrl, geometry="plus", rate=500.0):
                events=[(2.0, add)])
 
 
+def _dip_and_t2pct(log, t_step=2.0):
+    after = [r for r in log if r[0] >= t_step]
+    dip = max(abs(r[1] - r[2]) for r in after)
+    out = [r[0] for r in after if abs(r[3] - r[4]) / r[4] >= 0.02]
+    return dip, (out[-1] - t_step if out else 0.0)
+
+
 @pytest.mark.parametrize("geometry", GEOMS)
 def test_mass_step_asmc_meets_the_benchmark_target(geometry):
     _, ch, log = _mass_step(0, geometry)
-    after = [r for r in log if r[0] >= 2.0]
-    dip = max(abs(r[1] - r[2]) for r in after)
-    late = [r for r in after if r[0] >= 3.5]
-    assert dip <= 0.10, dip
-    assert all(abs(r[3] - r[4]) / r[4] < 0.02 for r in late), "m_hat not within 2 % 1.5 s after the step"
+    dip, t2 = _dip_and_t2pct(log)
+    assert dip <= DIP_MAX, dip
+    assert t2 <= T2PCT_MAX, "m_hat not within 2 % 1.5 s after the step"
     _, _, log_pid = _mass_step(1, geometry)
     dip_pid = max(abs(r[1] - r[2]) for r in log_pid if r[0] >= 2.0)
     assert dip <= 0.5 * dip_pid, (dip, dip_pid)
@@ -390,7 +436,8 @@ def test_mass_step_asmc_meets_the_benchmark_target(geometry):
 @pytest.mark.parametrize("rate", [250.0, 1000.0])
 def test_mass_step_any_rate(rate):
     _, ch, log = _mass_step(0, rate=rate)
-    assert max(abs(r[1] - r[2]) for r in log if r[0] >= 2.0) <= 0.10
+    dip, t2 = _dip_and_t2pct(log)
+    assert dip <= DIP_MAX and t2 <= T2PCT_MAX, (dip, t2)
     assert ch.ctrl.mass_hat == pytest.approx(0.686, rel=0.02)
 
 
@@ -613,8 +660,10 @@ def test_refgen_reset_starts_at_the_current_state():
 
 # ------------------------------------------------------------------------------------------
 # bumpless parameter changes and controller hand-over
-def _max_thrust_step(changes, ctrl=0, t_change=3.0):
+def _max_thrust_step(changes, ctrl=0, t_change=3.0, gain_tau=None):
     st = store()
+    if gain_tau is not None:
+        st.set("FC_GAIN_TAU", gain_tau)
     steps = []
     prev = [None]
 
@@ -637,14 +686,23 @@ def _max_thrust_step(changes, ctrl=0, t_change=3.0):
     return before, after
 
 
+_DEF = {p.name: p.default for p in PARAMS}
+
+
 @pytest.mark.parametrize("ctrl,changes", [
-    (0, {"ASMC_Z_K": 20.0, "ASMC_Z_LAM": 6.0, "ASMC_Z_ETA": 1.0}),
+    # relative to the defaults (the altitude gains 2.5x / 3x, eta 5x), so the check does not depend
+    # on the tuning: the steps after the change are those of a stiffer loop, not a bump
+    (0, {"ASMC_Z_K": 2.5 * _DEF["ASMC_Z_K"], "ASMC_Z_LAM": 3.0 * _DEF["ASMC_Z_LAM"],
+         "ASMC_Z_ETA": 5.0 * _DEF["ASMC_Z_ETA"]}),
     (1, {"MPC_Z_VEL_P_ACC": 10.0, "MPC_Z_P": 2.0}),
     (1, {"MPC_THR_HOVER": 0.6}),
 ])
 def test_parameter_change_in_flight_is_bumpless(ctrl, changes):
     before, after = _max_thrust_step(changes, ctrl)
     assert after <= max(2.0 * before, 0.01), (before, after)
+    if ctrl == 0:  # the check has teeth: the same change applied at once (FC_GAIN_TAU = 0) fails it
+        before0, after0 = _max_thrust_step(changes, ctrl, gain_tau=0.0)
+        assert after0 > 2.0 * before0, (before0, after0)
 
 
 def test_gain_change_takes_effect_and_snaps_on_reset():

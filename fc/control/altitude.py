@@ -29,10 +29,12 @@ Robustness modifications (each one freezes dm_hat, never changes its sign):
     reaction would be learnt as mass.
 
 Output filter: ``ASMC_U1_LPF`` (Hz) low-passes the commanded U1 (first order). The altitude
-observer's injection ``alpha sqrt|e| sgn e`` makes the estimated z wander at every baro sample; with
-the law's stiffness (about m (lam K + eta lam / Phi) = 13 N/m) that reached the motors as U1 chatter
-(``u1_tv``). At 4 Hz, against a loop near 1 Hz, the filter removes it for a few degrees of phase. 0
-turns it off (the exact law, as in the Lyapunov test).
+observer's injection ``alpha sqrt|e| sgn e`` makes the estimated z wander at every baro sample; the
+law's stiffness on z, about m (lam K + eta lam / Phi) (3.5 N/m with the defaults lam 1.2, K 5; it
+was 13 N/m at lam 3, K 8), passes that wander to the motors as U1 chatter (``u1_tv``). The gains are
+the main lever (docs/CONTROL.md, "Retuned on the full loop"); at 4 Hz, against a loop near 1 Hz, the
+filter removes the high-frequency rest for a few degrees of phase. 0 turns it off (the exact law, as
+in the Lyapunov tests).
 
 The tilt compensation ``1 / (cos(phi) cos(theta))`` uses the estimated attitude with
 ``cos(phi) cos(theta) >= COS_TILT_MIN`` (60 degrees), so it stays finite.
@@ -47,8 +49,8 @@ from ._tunable import Tunable
 COS_TILT_MIN = 0.5  # the tilt compensation saturates beyond 60 degrees of tilt
 
 PARAMS = [
-    ParamDef("ASMC_Z_LAM", 2.0, 0.1, 20.0, "1/s", "altitude sliding surface slope lambda_z: S = de + lam e"),
-    ParamDef("ASMC_Z_K", 8.0, 0.1, 50.0, "1/s", "altitude reaching gain K: dS = -K S"),
+    ParamDef("ASMC_Z_LAM", 1.2, 0.1, 20.0, "1/s", "altitude sliding surface slope lambda_z: S = de + lam e"),
+    ParamDef("ASMC_Z_K", 5.0, 0.1, 50.0, "1/s", "altitude reaching gain K: dS = -K S"),
     ParamDef("ASMC_Z_ETA", 0.2, 0.0, 5.0, "m/s^2", "altitude switching gain eta (-eta sat(S/Phi))"),
     ParamDef("ASMC_Z_PHI", 0.2, 0.005, 5.0, "m/s", "altitude boundary-layer width Phi of sat(S/Phi)"),
     ParamDef("ASMC_GAMMA", 0.15, 0.0, 2.0, "kg s^2/m^2", "mass adaptation gain gamma: dm_hat = -gamma S w"),
