@@ -44,6 +44,7 @@ MODES = {  # name -> (main, sub)
     "OFFBOARD": (MAIN_OFFBOARD, 0),
 }
 MODE_BY_NUMBER = {v: k for k, v in MODES.items()}
+_OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
 MODE_ALIASES = {"LOITER": "HOLD", "AUTO.LOITER": "HOLD", "AUTO.TAKEOFF": "TAKEOFF", "AUTO.LAND": "LAND",
                 "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL", "AUTO": "MISSION"}
 UNSUPPORTED_NAMES = {MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_POSCTL: "POSCTL", MAIN_ACRO: "ACRO",
@@ -142,7 +143,11 @@ def origin_of(core) -> M.LocalFrame | None:
 
 
 def _est_finite(e: StateEstimate) -> bool:
-    return all(math.isfinite(v) for v in (e.roll, e.pitch, e.yaw, e.x, e.y, e.z, e.vx, e.vy, e.vz))
+    """Attitude, position and velocity all finite. One sum instead of nine isfinite calls (every
+    step): NaN or +-inf in any term makes ``v - v`` NaN; a finite sum past 1.8e308 (never a
+    state estimate) would read as not finite, which is the safe side."""
+    v = e.roll + e.pitch + e.yaw + e.x + e.y + e.z + e.vx + e.vy + e.vz
+    return v - v == 0.0
 
 
 class Commander:
@@ -762,7 +767,8 @@ class Commander:
             self._last_vz = est.vz
             self._last_att = (est.roll, est.pitch, est.p, est.q, est.r)
 
-        if self._is("OFFBOARD") and not self._offboard_fresh(now_us):
+        mt = (self.main_mode, self.sub_mode)  # the mode at the start of the step (_is(), inlined)
+        if mt == _OFFBOARD_T and not self._offboard_fresh(now_us):
             self._set_mode("HOLD", announce=False)
             self.event(SEV_WARNING, "Offboard setpoints lost: HOLD")
             if self.armed and self.in_air:
@@ -834,12 +840,13 @@ class Commander:
                 sp.vz = 0.0
 
         # mode-specific progress
-        if self._is("TAKEOFF"):
+        mt = (self.main_mode, self.sub_mode)
+        if mt == _TAKEOFF_T:
             if nav.behaviour == TAKEOFF and nav.reached:
                 self._set_mode("HOLD", announce=False)
                 self.event(SEV_INFO, "Takeoff complete: HOLD")
                 nav.hold(est, *nav.target)
-        elif self._is("MISSION"):
+        elif mt == _MISSION_T:
             self.runner.update(dt, est, self.in_air, landed_now)
             self._collect_runner()
             if self.runner.finished and not self.runner.active and not self._mission_done_told:
@@ -847,7 +854,7 @@ class Commander:
                 self.event(SEV_INFO, "Mission finished")
             if self.runner.active:
                 self._mission_done_told = False
-        elif self._is("RTL"):
+        elif mt == _RTL_T:
             self._rtl_step(est)
 
         if landed_now and self.in_air:
@@ -860,17 +867,23 @@ class Commander:
         # freeze mass adaptation during a landing descent and while ground contact is being
         # confirmed: the ground reaction would otherwise be learnt as a lighter vehicle (PX4
         # freezes its hover-thrust estimator likewise); the mass learnt in flight is kept
-        self.core.airborne = not (self.maybe_landed or nav.behaviour == LAND)
+        self.core.airborne = not ((self.in_air and nav.ground_time > 0.0) or nav.behaviour == LAND)  # maybe_landed
         self._auto_disarm(now_us)
         return sp
 
     def _thrust_ratio(self) -> float:
-        """The controller's last collective thrust over the nominal hover thrust (core.wrench.thrust /
-        (core.vehicle.mass g)), NaN when the core does not say."""
-        w = _get(self.core, "wrench", default=None)
-        v = _get(self.core, "vehicle", default=None)
+        """The controller's last collective thrust over the hover thrust of its own mass estimate
+        (core.wrench.thrust / (core.mass_hat g); the airframe's nominal mass when there is
+        no estimate), NaN when the core does not say. PX4's land detector likewise compares with
+        its hover-thrust estimate: with a payload on board the nominal hover thrust is the wrong
+        yardstick (0.636 kg against 0.486 kg kept a softly tuned ASMC above the threshold on the
+        ground)."""
+        core = self.core
         try:
-            return float(w.thrust) / (float(v.mass) * G)
+            m = core.mass_hat
+            if not 0.0 < m < math.inf:
+                m = core.vehicle.mass
+            return float(core.wrench.thrust) / (float(m) * G)
         except (AttributeError, TypeError, ValueError, ZeroDivisionError):
             return math.nan
 
@@ -896,8 +909,8 @@ class Commander:
             return
         fs = self.fs
         # data-link loss, on the WALL clock (ground stations live in real time)
-        act = int(round(self.store.get("NAV_DLL_ACT")))
-        if act and self._last_gcs_hb_wall is not None and not self._dl_lost:
+        if self._last_gcs_hb_wall is not None and not self._dl_lost \
+                and (act := int(round(self.store.get("NAV_DLL_ACT")))):
             wall = self.clock()
             if wall - self._last_gcs_hb_wall > self.store.get("COM_DL_LOSS_T"):
                 self._dl_lost = True

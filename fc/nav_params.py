@@ -32,8 +32,8 @@ PARAMS: list[ParamDef] = [
              "Land detector: vertical speed below which the vehicle may be on the ground"),
     ParamDef("LNDMC_XY_VEL_MAX", 0.5, 0.05, 5.0, "m/s", "Land detector: horizontal speed limit"),
     ParamDef("LNDMC_LOW_T_THR", 0.5, 0.05, 0.9, "",
-             "Land detector: collective thrust below this fraction of the nominal hover thrust, while "
-             "the setpoint pushes down, counts as ground contact"),
+             "Land detector: collective thrust below this fraction of the hover thrust (of the "
+             "controller's mass estimate), while the setpoint pushes down, counts as ground contact"),
     ParamDef("LNDMC_TRIG_TIME", 0.5, 0.1, 10.0, "s",
              "Land detector: how long ground contact (setpoint pushing down and either no vertical "
              "motion or thrust below LNDMC_LOW_T_THR) must last before 'landed'"),

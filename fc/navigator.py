@@ -156,7 +156,7 @@ class Navigator:
 
     # --- the step ----------------------------------------------------------------------------
     def update(self, dt: float, est: StateEstimate, thrust_ratio: float = NAN) -> Setpoint:
-        """One step. ``thrust_ratio``: the controller's collective thrust over the nominal hover
+        """One step. ``thrust_ratio``: the controller's collective thrust over its estimated hover
         thrust (NaN if unknown), for the land detector."""
         sp = self.sp
         sp.idle = False

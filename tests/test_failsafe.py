@@ -281,3 +281,23 @@ def test_realtime_sensor_stream_lost_blind_landing():
     assert rec["wall"] - t0 == pytest.approx(r.store.get("COM_SNS_LOSS_T"), abs=0.02)
     assert rec["safe_wall"] - t0 < r.store.get("COM_SNS_LOSS_T") + BlindLanding(1.0, 0, 0.4).duration_s + 0.1
     assert_landed_safely(r, t0)
+
+
+def test_landing_with_an_unknown_payload_is_detected_and_disarms():
+    """0.15 kg of payload the fc was not told about: the mass is learnt in flight, and after LAND
+    the land detector (low thrust against the hover thrust of the controller's mass estimate, as
+    PX4 compares with its hover-thrust estimate) still declares the landing and disarms."""
+    from dataclasses import replace
+
+    from sim_bridge.scenario import load_scenario
+
+    sc = load_scenario(str(ROOT / "missions" / "payload_scenario.toml"))
+    sc = replace(sc, fc=replace(sc.fc, mass_guess=None))  # the fc starts from ASMC_M0 = 0.486 kg
+    r = Rig(sc)
+    assert r.world.mass > 1.25 * r.store.get("ASMC_M0")
+    r.take_off(1.5, 8.0)
+    assert r.core.mass_hat == pytest.approx(r.world.mass, rel=0.03)
+    c = r.c
+    assert c.land()[0] == 0
+    assert r.run(20.0, lambda: not c.armed), r.texts()[-4:]
+    assert r.alt < 0.05 and "Landing detected" in r.texts() and "Disarmed: landed" in r.texts()
