@@ -151,7 +151,7 @@ class Bridge:
         link.send_bytes(buf)
         t_us = sample.time_us
         if self.truth_period_us and t_us >= self._next_truth_us:
-            link.send(hil.truth_to_msg(t_us, world.truth, self.origin, (sample.ax, sample.ay, sample.az)))
+            link.send_bytes(link.codec.encode_truth(t_us, world.truth, self.origin, (sample.ax, sample.ay, sample.az)))
             self.truth_sent += 1
             self._next_truth_us = t_us - (t_us % self.truth_period_us) + self.truth_period_us
         if self.log is not None:

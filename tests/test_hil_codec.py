@@ -364,6 +364,52 @@ def test_fast_encode_controls_is_pymavlink_byte_for_byte():
         assert _bits(m.controls[0]) == _bits(ref_u) and _bits(m.controls[8]) == _bits(ref_g), x
 
 
+class _RandTruth:
+    """A ground-truth state with random (often hostile) values."""
+
+    def __init__(self, rng: random.Random):
+        for k in ("x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r"):
+            r = rng.random()
+            setattr(self, k, _rand_float(rng) if r < 0.3 else rng.uniform(-50.0, 50.0) if r < 0.9
+                    else rng.choice([0.0, 1e9, -1e9, math.nan, math.inf]))
+
+
+def test_fast_encode_truth_is_pymavlink_byte_for_byte():
+    rng = random.Random(9)
+    f = io.BytesIO()
+    ref = mavlink.MAVLink(f, 1, 51)
+    slow, fast = hil.Codec(1, 51), hil.Codec(1, 51)
+    out = bytearray()
+    n = 0
+    for i in range(1500):
+        tr = _RandTruth(rng)
+        t_us = rng.choice([0, 2000, 2**64 - 1, rng.getrandbits(64)])
+        origin = rng.choice([hil.DEFAULT_ORIGIN, (47.397742, 8.545594, 488.0), (-33.9, 151.2, 5.0)])
+        acc = rng.choice([None, (0.0, 0.0, -9.80665), tuple(_rand_float(rng) for _ in range(3))])
+        try:
+            want = slow.pack(hil.truth_to_msg(t_us, tr, origin, acc))
+        except (struct.error, OverflowError, ValueError) as exc:
+            with pytest.raises(type(exc)):
+                fast.encode_truth(t_us, tr, origin, acc)
+            assert fast.mav.seq == slow.mav.seq
+            continue
+        got = fast.encode_truth(t_us, tr, origin, acc)
+        assert got == want, i
+        ref.send(hil.truth_to_msg(t_us, tr, origin, acc))
+        out += got
+        n += 1
+    assert n > 1000 and bytes(out) == f.getvalue()
+
+
+def _rand_truth_msg(rng: random.Random):
+    return mavlink.MAVLink_hil_state_quaternion_message(
+        rng.getrandbits(64), [_rand_float(rng) for _ in range(4)], *[_rand_float(rng) for _ in range(3)],
+        *[rng.randrange(-2**31, 2**31) if rng.random() < 0.8 else 0 for _ in range(3)],
+        *[rng.randrange(-32768, 32768) if rng.random() < 0.8 else 0 for _ in range(3)],
+        *[rng.randrange(65536) if rng.random() < 0.8 else 0 for _ in range(2)],
+        *[rng.randrange(-32768, 32768) if rng.random() < 0.5 else 0 for _ in range(3)])
+
+
 def _rand_sensor_msg(rng: random.Random):
     return mavlink.MAVLink_hil_sensor_message(
         rng.getrandbits(64), *[_rand_float(rng) for _ in range(13)], rng.getrandbits(32),
@@ -376,7 +422,8 @@ def _rand_actuator_msg(rng: random.Random):
                                                           rng.choice([0, 1, rng.getrandbits(64)]))
 
 
-@pytest.mark.parametrize("msg_id, make", [(107, _rand_sensor_msg), (93, _rand_actuator_msg)])
+@pytest.mark.parametrize("msg_id, make", [(107, _rand_sensor_msg), (93, _rand_actuator_msg),
+                                          (115, _rand_truth_msg)])
 def test_fast_decode_equals_pymavlink(msg_id, make):
     rng = random.Random(msg_id)
     fast = hil.Codec(0, 0, fast=(msg_id,))
@@ -396,6 +443,10 @@ def test_fast_decode_equals_pymavlink(msg_id, make):
                     for k in SensorSample.__slots__] == \
                 [_bits(getattr(sb, k)) if isinstance(getattr(sb, k), float) else getattr(sb, k)
                  for k in SensorSample.__slots__]
+        elif msg_id == 115:
+            ta, tb = hil.msg_to_truth(a), hil.msg_to_truth(b)
+            assert [struct.pack("<d", v) for v in ta[1:]] == [struct.pack("<d", v) for v in tb[1:]]
+            assert ta.time_us == tb.time_us
         else:
             ca, cb = hil.msg_to_cmd(a), hil.msg_to_cmd(b)
             assert (ca.time_us, ca.armed, [_bits(x) for x in ca.u], _bits(ca.gripper)) == \
@@ -451,6 +502,31 @@ def test_fast_decode_anything_else_goes_to_pymavlink():
     assert _outcome(fast, good) == _outcome(slow, good)  # and the parser state is still clean
 
 
+def test_fast_decode_of_truth_frames_anything_else_goes_to_pymavlink():
+    """The fc's codec (HIL_SENSOR and HIL_STATE_QUATERNION fast): mutated truth frames decode
+    exactly as pymavlink decodes them (or are counted bad alike)."""
+    rng = random.Random(5)
+    good = hil.Codec(1, 51).encode_truth(2000, _RandTruth(random.Random(1)), hil.DEFAULT_ORIGIN, (0.0, 0.0, -9.8))
+    sensor = hil.Codec(1, 51).encode_sensor(_sample())
+    cases = [good, good + good, good + sensor, sensor + good, good[:-1], good + b"\x00", good[:12]]
+    for i in range(len(good)):
+        c = bytearray(good)
+        c[i] ^= 0x01
+        cases.append(bytes(c))
+    for _ in range(2000):
+        c = bytearray(good)
+        for _ in range(rng.randrange(1, 4)):
+            c[rng.randrange(len(c))] = rng.randrange(256)
+        cases.append(bytes(c))
+    fast = hil.Codec(0, 0, fast=hil.FcUdpLink.FAST_RX)
+    slow = hil.Codec(0, 0)
+    for c in cases:
+        assert _outcome(fast, c) == _outcome(slow, c), c.hex()
+    assert fast.bad == slow.bad > 1000 and fast.fast_rx >= 1
+    (m,) = fast.feed(good, datagram=True)
+    assert isinstance(m, hil.FastTruth) and m.get_msgId() == hil.MSG_HIL_STATE_QUATERNION
+
+
 def test_fast_decode_not_with_bytes_pending_in_the_stream_parser():
     """A TCP stream: while pymavlink holds a partial frame, the next chunk belongs to it."""
     c = hil.Codec(1, 51)
@@ -466,7 +542,7 @@ def test_fast_decode_not_with_bytes_pending_in_the_stream_parser():
 
 
 def test_links_use_the_fast_path_each_way_and_encode_like_pymavlink():
-    assert hil.FcUdpLink.FAST_RX == hil.FcTcpLink.FAST_RX == (hil.MSG_HIL_SENSOR,)
+    assert hil.FcUdpLink.FAST_RX == hil.FcTcpLink.FAST_RX == (hil.MSG_HIL_SENSOR, hil.MSG_HIL_STATE_QUATERNION)
     assert hil.SimUdpServer.FAST_RX == hil.SimTcpServer.FAST_RX == (hil.MSG_HIL_ACTUATOR_CONTROLS,)
     ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
     sim = hil.SimUdpServer(ep)

@@ -80,6 +80,7 @@ FLOOD_RATE = 400.0  # accepted messages per second and peer (token bucket) ...
 FLOOD_BURST = 800.0  # ... with this burst (a parameter download or mission upload fits)
 PARAM_LIST_MIN_S = 1.0  # PARAM_REQUEST_LIST answered at most this often per peer (it sends ~170)
 SUMMARY_S = 10.0  # wall seconds between "N bad packets" summaries while errors keep coming
+SLOW_TICK_US = 10_000  # the wall-clock timers above are looked at every 10 ms of simulated time
 MSG_SETUP_SIGNING = 256
 
 # kind -> (what the first STATUSTEXT says, counts as a communication error)
@@ -223,7 +224,9 @@ class GcsServer:
         self.tx_errno: dict[int, int] = {}
         self.now_us = 0
         self._last_tick_us: int | None = None
-        self._next_stream_us: int | None = None  # earliest next_due of any stream (None: scan at once)
+        self._next_stream_us: int | None = None  # earliest next_due of any stream (None: rebuild, scan at once)
+        self._schedules: list = []  # per link: (msg id, builder, interval us) of its enabled streams
+        self._next_slow_us = 0  # next look at the wall-clock timers (simulated time)
         self._home_sent_version = -1
         self._mission_sent = (-1, -1)
         self._param_from_link: str | None = None
@@ -465,30 +468,40 @@ class GcsServer:
 
     # --- transmit -----------------------------------------------------------------------------
     def tick(self, now_us: int) -> None:
-        """Send whatever is due at simulated time ``now_us``."""
-        if self._last_tick_us is not None and now_us + 1_000_000 < self._last_tick_us:
+        """Send whatever is due at simulated time ``now_us``. Called after every control step:
+        while nothing is due it is a few comparisons (docs/SITL.md, "Performance")."""
+        last = self._last_tick_us
+        if last is not None and now_us + 1_000_000 < last:
             for l in self.links:  # the clock restarted (a new simulation): restart the schedule
                 l.next_due.clear()
             self._next_stream_us = None
+            self._next_slow_us = 0
         self._last_tick_us = now_us
         self.now_us = now_us
-        self._flush(now_us)
+        c = self.commander
+        if (c.changed or c.events or c.reached or self._param_broadcast
+                or c.home_version != self._home_sent_version or c.mission.version != self._mission_sent[0]
+                or c.mission.current != self._mission_sent[1]):
+            self._flush(now_us)
         nxt = self._next_stream_us
         if nxt is None or now_us >= nxt:  # O(1) per call while no stream is due
+            if nxt is None:  # the intervals changed (or first tick): rebuild each link's schedule
+                self._schedules = [[(mid, b, self._interval_us(link, mid)) for mid, b in self._builders.items()
+                                    if self._interval_us(link, mid) > 0] for link in self.links]
             nxt = None
-            for link in self.links:
-                for mid, builder in self._builders.items():
-                    iv = self._interval_us(link, mid)
-                    if iv <= 0:
-                        continue
-                    due = link.next_due.get(mid)
+            for link, sched in zip(self.links, self._schedules):
+                next_due = link.next_due
+                for mid, builder, iv in sched:
+                    due = next_due.get(mid)
                     if due is None or now_us >= due:
-                        due = link.next_due[mid] = (now_us if due is None or now_us - due > iv else due) + iv
+                        due = next_due[mid] = (now_us if due is None or now_us - due > iv else due) + iv
                         self._send(link, builder(link))
                     if nxt is None or due < nxt:
                         nxt = due
-            self._next_stream_us = nxt
-        self._upload_timeouts()
+            self._next_stream_us = nxt if nxt is not None else now_us + 1_000_000
+        if now_us >= self._next_slow_us:  # wall-clock timers (upload retries, error summary): 100 Hz sim time
+            self._next_slow_us = now_us + SLOW_TICK_US
+            self._upload_timeouts()
 
     def _interval_us(self, link: _Link, mid: int) -> int:
         iv = link.interval_us.get(mid)

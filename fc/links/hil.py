@@ -267,32 +267,36 @@ def geodetic_to_ned(lat: float, lon: float, alt: float, origin=DEFAULT_ORIGIN) -
     return (lat - lat0) / k_lat, (lon - lon0) / k_lon, alt0 - alt
 
 
-def truth_to_msg(time_us: int, truth, origin=DEFAULT_ORIGIN,
-                 accel_frd: tuple[float, float, float] | None = None) -> mavlink.MAVLink_hil_state_quaternion_message:
-    """Ground truth (an object with x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r; NED / FRD) ->
-    HIL_STATE_QUATERNION. Position as lat/lon degE7 and alt mm from ``origin``; velocity cm/s;
-    acceleration mG (``accel_frd`` m/s^2, specific force, if given, else 0)."""
+def truth_fields(time_us: int, truth, origin=DEFAULT_ORIGIN,
+                 accel_frd: tuple[float, float, float] | None = None) -> tuple:
+    """HIL_STATE_QUATERNION's field values in wire order (the quaternion as four floats) from
+    ground truth (an object with x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r; NED / FRD):
+    position as lat/lon degE7 and alt mm from ``origin``; velocity cm/s; acceleration mG
+    (``accel_frd`` m/s^2, specific force, if given, else 0)."""
     lat, lon, alt = ned_to_geodetic(truth.x, truth.y, truth.z, origin)
     vx, vy, vz = _f(truth.vx), _f(truth.vy), _f(truth.vz)
     speed_cm = _clamp_int(math.sqrt(vx * vx + vy * vy + vz * vz) * 100.0, 0, 65535)
     if accel_frd is not None:
         k = 1000.0 / 9.80665
-        acc = [_clamp_int(a * k, -32767, 32767) for a in accel_frd]
+        ax, ay, az = (_clamp_int(a * k, -32767, 32767) for a in accel_frd)
     else:
-        acc = [0, 0, 0]
-    return mavlink.MAVLink_hil_state_quaternion_message(
-        int(time_us),
-        [_f(truth.qw), _f(truth.qx), _f(truth.qy), _f(truth.qz)],
-        _f(truth.p), _f(truth.q), _f(truth.r),
-        _clamp_int(lat * 1e7, -900000000, 900000000),
-        _clamp_int(lon * 1e7, -1800000000, 1800000000),
-        _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
-        _clamp_int(vx * 100.0, -32767, 32767),
-        _clamp_int(vy * 100.0, -32767, 32767),
-        _clamp_int(vz * 100.0, -32767, 32767),
-        speed_cm, speed_cm,
-        acc[0], acc[1], acc[2],
-    )
+        ax = ay = az = 0
+    return (int(time_us), _f(truth.qw), _f(truth.qx), _f(truth.qy), _f(truth.qz),
+            _f(truth.p), _f(truth.q), _f(truth.r),
+            _clamp_int(lat * 1e7, -900000000, 900000000),
+            _clamp_int(lon * 1e7, -1800000000, 1800000000),
+            _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+            _clamp_int(vx * 100.0, -32767, 32767),
+            _clamp_int(vy * 100.0, -32767, 32767),
+            _clamp_int(vz * 100.0, -32767, 32767),
+            speed_cm, speed_cm, ax, ay, az)
+
+
+def truth_to_msg(time_us: int, truth, origin=DEFAULT_ORIGIN,
+                 accel_frd: tuple[float, float, float] | None = None) -> mavlink.MAVLink_hil_state_quaternion_message:
+    """Ground truth -> HIL_STATE_QUATERNION (units and frames: :func:`truth_fields`)."""
+    f = truth_fields(time_us, truth, origin, accel_frd)
+    return mavlink.MAVLink_hil_state_quaternion_message(f[0], list(f[1:5]), *f[5:])
 
 
 class Truth(NamedTuple):
@@ -396,16 +400,19 @@ def parse_endpoint(text: str, protos: tuple[str, ...] = ("udp", "tcp")) -> Endpo
 
 
 # -- codec ---------------------------------------------------------------------------------------
-# The two messages of every lockstep step (HIL_SENSOR sim -> fc, HIL_ACTUATOR_CONTROLS fc -> sim)
-# have a fast path: ``struct`` on pymavlink's own payload layout (its ``unpacker``, ``crc_extra``)
+# The two messages of every lockstep step (HIL_SENSOR sim -> fc, HIL_ACTUATOR_CONTROLS fc -> sim),
+# and the ground truth (HIL_STATE_QUATERNION, 50 Hz, which the fc only counts) have a fast path: ``struct`` on pymavlink's own payload layout (its ``unpacker``, ``crc_extra``)
 # and pymavlink's own CRC function (fastcrc's mcrf4xx when pymavlink has it, else the same
 # CRC-16/MCRF4XX through binascii). tests/test_hil_codec.py proves it equal to pymavlink: the
 # same bytes (sequence numbers included) when encoding, the same field values when decoding, and
 # anything that is not exactly one valid, unsigned MAVLink 2 frame of those ids goes to pymavlink.
+# (HIL_GPS, 10 Hz, stays with pymavlink: it costs well under 1 us per step.)
 _SENSOR_CLS = mavlink.MAVLink_hil_sensor_message
 _ACT_CLS = mavlink.MAVLink_hil_actuator_controls_message
 _SENSOR_S = _SENSOR_CLS.unpacker  # "<QfffffffffffffIB", 65 bytes
 _ACT_S = _ACT_CLS.unpacker  # "<QQ16fB", 81 bytes
+_STATE_CLS = mavlink.MAVLink_hil_state_quaternion_message
+_STATE_S = _STATE_CLS.unpacker  # "<Q4ffffiiihhhHHhhh", 64 bytes
 _HDR_S = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid (after the magic)
 _CRC_S = struct.Struct("<H")
 _MAGIC2 = b"\xfd"
@@ -489,14 +496,56 @@ class FastActuatorControls(NamedTuple):
         return self.seq
 
 
+class FastTruth(NamedTuple):
+    """A HIL_STATE_QUATERNION decoded by the fast path (see :class:`FastSensor`); the fc only
+    counts it (ground truth is never an input), so it costs no pymavlink parse."""
+
+    time_usec: int
+    attitude_quaternion: tuple
+    rollspeed: float
+    pitchspeed: float
+    yawspeed: float
+    lat: int
+    lon: int
+    alt: int
+    vx: int
+    vy: int
+    vz: int
+    ind_airspeed: int
+    true_airspeed: int
+    xacc: int
+    yacc: int
+    zacc: int
+    seq: int
+    src_system: int
+    src_component: int
+
+    def get_msgId(self) -> int:  # noqa: N802
+        return MSG_HIL_STATE_QUATERNION
+
+    def get_type(self) -> str:
+        return "HIL_STATE_QUATERNION"
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self.src_system
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self.src_component
+
+    def get_seq(self) -> int:
+        return self.seq
+
+
 # A frame qualifies for the fast path when it is exactly one unsigned MAVLink 2 frame (magic 0xFD,
 # incompat and compat flags 0) of that id, no longer than the message's full payload, with a valid
 # CRC; the payload is then zero-padded back to its full size (MAVLink 2 trims trailing zeros), as
 # pymavlink's decode does. The check is written out in each decoder (one call less per message).
 _SENSOR_EXTRA = bytes((_SENSOR_CLS.crc_extra,))
 _ACT_EXTRA = bytes((_ACT_CLS.crc_extra,))
+_STATE_EXTRA = bytes((_STATE_CLS.crc_extra,))
 _SENSOR_MAX = _SENSOR_S.size + 12  # frame length with the full payload
 _ACT_MAX = _ACT_S.size + 12
+_STATE_MAX = _STATE_S.size + 12
 _ZEROS = bytes(128)
 _tuple_new = tuple.__new__
 
@@ -527,10 +576,26 @@ def fast_decode_actuator(data: bytes) -> FastActuatorControls | None:
     return _tuple_new(FastActuatorControls, (t[0], t[2:18], t[18], t[1], data[4], data[5], data[6]))
 
 
-_FAST_DECODERS = {MSG_HIL_SENSOR: fast_decode_sensor, MSG_HIL_ACTUATOR_CONTROLS: fast_decode_actuator}
+def fast_decode_truth(data: bytes) -> FastTruth | None:
+    """``data`` exactly one valid HIL_STATE_QUATERNION frame -> its fields, else None."""
+    n = len(data)
+    if n < 12 or n > _STATE_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
+            or data[7] != MSG_HIL_STATE_QUATERNION or data[8] or data[9]:
+        return None
+    end = n - 2
+    if crc16(data[1:end] + _STATE_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
+        return None
+    t = _STATE_S.unpack(data[10:end] if n == _STATE_MAX else data[10:end] + _ZEROS[:_STATE_MAX - n])
+    return _tuple_new(FastTruth, (t[0], t[1:5]) + t[5:] + (data[4], data[5], data[6]))
+
+
+_FAST_DECODERS = {MSG_HIL_SENSOR: fast_decode_sensor, MSG_HIL_ACTUATOR_CONTROLS: fast_decode_actuator,
+                  MSG_HIL_STATE_QUATERNION: fast_decode_truth}
 _SENSOR_ID3 = bytes((MSG_HIL_SENSOR & 0xFF, (MSG_HIL_SENSOR >> 8) & 0xFF, MSG_HIL_SENSOR >> 16))
 _ACT_ID3 = bytes((MSG_HIL_ACTUATOR_CONTROLS & 0xFF, (MSG_HIL_ACTUATOR_CONTROLS >> 8) & 0xFF,
                   MSG_HIL_ACTUATOR_CONTROLS >> 16))
+_STATE_ID3 = bytes((MSG_HIL_STATE_QUATERNION & 0xFF, (MSG_HIL_STATE_QUATERNION >> 8) & 0xFF,
+                    MSG_HIL_STATE_QUATERNION >> 16))
 # whole_groups() of the fields_updated values a simulator sends (every combination of whole groups)
 _WHOLE_GROUPS = {f: f for f in (a | b | c | d for a in (0, FIELDS_ACCEL) for b in (0, FIELDS_GYRO)
                                 for c in (0, FIELDS_MAG) for d in (0, FIELDS_BARO)) if f}
@@ -622,6 +687,18 @@ class Codec:
         mav.seq = (seq + 1) & 0xFF
         body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _ACT_ID3 + payload
         return _MAGIC2 + body + _CRC_S.pack(crc16(body + _ACT_EXTRA, 0xFFFF))
+
+    def encode_truth(self, time_us: int, truth, origin=DEFAULT_ORIGIN,
+                     accel_frd: tuple[float, float, float] | None = None) -> bytes:
+        """``pack(truth_to_msg(time_us, truth, origin, accel_frd))``, byte for byte."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(truth_to_msg(time_us, truth, origin, accel_frd))
+        payload = _STATE_S.pack(*truth_fields(time_us, truth, origin, accel_frd)).rstrip(b"\0") or b"\0"
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _STATE_ID3 + payload
+        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _STATE_EXTRA, 0xFFFF))
 
     def feed(self, data: bytes, datagram: bool = False) -> list:
         """Parse bytes; ``datagram`` drops a trailing partial packet (one UDP datagram each)."""
@@ -788,7 +865,7 @@ class FcUdpLink(_UdpMixin, HilLink):
     accepts datagrams only from that address."""
 
     side = "fc"
-    FAST_RX = (MSG_HIL_SENSOR,)
+    FAST_RX = (MSG_HIL_SENSOR, MSG_HIL_STATE_QUATERNION)
 
     def __init__(self, endpoint: Endpoint, sysid: int = FC_SYSID, compid: int = FC_COMPID):
         super().__init__(endpoint, sysid, compid)
@@ -997,7 +1074,7 @@ class FcTcpLink(_TcpStream):
     the same) until it answers, and again after the connection drops."""
 
     side = "fc"
-    FAST_RX = (MSG_HIL_SENSOR,)
+    FAST_RX = (MSG_HIL_SENSOR, MSG_HIL_STATE_QUATERNION)
 
     def __init__(self, endpoint: Endpoint, sysid: int = FC_SYSID, compid: int = FC_COMPID,
                  retry_s: float = 0.5):
