@@ -7,7 +7,10 @@
 - ``latency_us_p50`` / ``latency_us_p99``: inside the fc, HIL_SENSOR received to
   HIL_ACTUATOR_CONTROLS sent (the median run's).
 - ``rt_lateness_us_p50`` / ``rt_lateness_us_p99`` / ``rt_missed_pct``: ``--realtime`` at 500 Hz for 10 s.
-- ``logging_overhead_pct``: lockstep steps/s without logging vs. with ``--log-dir``, same runs.
+- ``logging_overhead_pct``: lockstep steps/s with logging against without, within the same run
+  (``fc --log-ab``: the log is on in every other 0.25 s window of wall time; this VM drifts more
+  from run to run than logging costs), median of ``repeat`` runs; ``lockstep_steps_per_s_logging``
+  the logging windows' steps/s.
 - ``lockstep_cpu``: where the lockstep runs put the two processes. By default (``cpu="auto"``) both
   on one CPU (the lowest this process may use), as ``taskset -c N`` would (docs/SITL.md
   "Performance"): lockstep is strictly serial, so one CPU loses no parallelism, and on this kind of
@@ -56,10 +59,13 @@ def pick_cpu(cpu) -> int | None:
     return int(cpu)
 
 
+LOG_AB_S = 0.25  # logging-cost runs: logging on and off in alternate windows of this much wall time
+
+
 def _lockstep_run(duration_s: float, log: bool, cpu: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "stats.json"
-        args = ["--quiet", "--stats-file", str(stats)]
+        args = ["--quiet", "--stats-file", str(stats)] + (["--log-ab", str(LOG_AB_S)] if log else [])
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args,
                           sim_args=["--quiet"], log_dir=str(Path(tmp) / "logs") if log else None, cpu=cpu)
         with stack:
@@ -82,17 +88,24 @@ def _realtime_run(duration_s: float) -> dict:
 def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float = 60.0,
             cpu="auto", unpinned: bool = True) -> dict:
     core = pick_cpu(cpu)
-    plain = [_lockstep_run(duration_s, log=False, cpu=core) for _ in range(repeat)]
-    logged = [_lockstep_run(duration_s, log=True, cpu=core) for _ in range(repeat)]
+    # This VM's speed drifts by 10-25 % from one run to the next (even from one second to the
+    # next), far more than the logging cost: runs without and with logging would compare the
+    # drift. So the logging cost comes from within one run: the fc logs in every other window of
+    # LOG_AB_S wall seconds (--log-ab) and sums steps and wall time per state.
+    plain, logged = [], []
+    for _ in range(repeat):
+        plain.append(_lockstep_run(duration_s, log=False, cpu=core))
+        logged.append(_lockstep_run(duration_s, log=True, cpu=core))
     sps = [s["steps_per_s"] for s in plain]
-    sps_log = [s["steps_per_s"] for s in logged]
+    sps_log = [s["log_ab"]["on"]["steps_per_s"] for s in logged]
     med = statistics.median(sps)
+    cost = statistics.median(s["log_ab"]["overhead_pct"] for s in logged) / 100.0
     mid = sorted(plain, key=lambda s: s["steps_per_s"])[len(plain) // 2]
     rt = _realtime_run(10.0)["realtime"]
     out = {
         "lockstep_steps_per_s": round(med),
         "lockstep_steps_per_s_logging": round(statistics.median(sps_log)),
-        "logging_overhead_pct": round(100.0 * (1.0 - statistics.median(sps_log) / med), 2),
+        "logging_overhead_pct": round(100.0 * cost, 2),
         "latency_us_p50": mid["latency_us"]["p50"],
         "latency_us_p99": mid["latency_us"]["p99"],
         "latency_incl_sendto_us_p50": mid["latency_incl_sendto_us"]["p50"],

@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=_rate, default=500.0, metavar="HZ",
                    help="control rate of the --realtime timer (default 500; lockstep runs one step per sample)")
     p.add_argument("--log-dir", metavar="DIR", help="write ULog flight logs here")
+    p.add_argument("--log-ab", type=float, default=0.0, metavar="S",
+                   help="benchmark: with --log-dir, log only in every other S s of wall time and report "
+                        "steps/s with and without logging in --stats-file (the log then has gaps)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start (repeatable), e.g. --param MIS_TAKEOFF_ALT=3")
     p.add_argument("--stats-file", metavar="FILE.json", help="write loop statistics (steps/s, latency p50/p99, "
@@ -150,6 +153,10 @@ def _main(argv: list[str] | None) -> int:
         except ParamError as exc:
             return fail(f"--param {exc}")
 
+    if not (math.isfinite(args.log_ab) and args.log_ab >= 0.0):
+        return fail(f"--log-ab {args.log_ab:g}: must be a number of seconds >= 0")
+    if args.log_ab and not args.log_dir:
+        return fail("--log-ab needs --log-dir (it turns that log on and off)")
     if args.log_dir:
         import os
 
@@ -161,7 +168,7 @@ def _main(argv: list[str] | None) -> int:
     from fc.daemon import Daemon, DaemonConfig
 
     cfg = DaemonConfig(sim=sim, gcs=gcs, realtime=args.realtime, rate_hz=args.rate, log_dir=args.log_dir,
-                       stats_file=args.stats_file,
+                       stats_file=args.stats_file, log_ab_s=args.log_ab,
                        status_every_s=args.status_interval if args.status_interval > 0 else math.inf,
                        quiet=args.quiet)
     try:

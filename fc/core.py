@@ -56,33 +56,19 @@ class FlightCore:
         self.override_dr = None  # ... else from this fc.failsafe.AttitudeDR (dead reckoning)
         self.override_dt = 0.0  # s, the blind step's dt (the timer's in --realtime)
         self._ow = Wrench()
+        # views of the chain for logs and telemetry: plain attributes (the flight log reads them
+        # every step), refreshed after each chain step; ref and wrench are the chain's own objects
+        self.ref = self.chain.ref
+        self.wrench = self.chain.wrench
+        self.ctrl = self.chain.ctrl
+        self.flying = self.chain.flying
+        self.saturated = self.chain.saturated
         self.nonfinite = 0  # motor outputs that had to be replaced (must stay 0: the mixer guards)
         self.steps = 0
         self.gps: GpsSample | None = None  # the last fix received (telemetry: GPS_RAW_INT)
         self._last_us = -1
         # sim time (us) each sensor group last arrived; -1 = never
         self._seen_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}
-
-    # views of the chain, for logs and telemetry
-    @property
-    def ctrl(self):
-        return self.chain.ctrl
-
-    @property
-    def ref(self):
-        return self.chain.ref
-
-    @property
-    def wrench(self):
-        return self.chain.wrench
-
-    @property
-    def flying(self) -> bool:
-        return self.chain.flying
-
-    @property
-    def saturated(self) -> bool:
-        return self.chain.saturated
 
     @property
     def mass_hat(self) -> float:
@@ -168,7 +154,11 @@ class FlightCore:
                 a = mixer.achieved
                 dr.step(a.tx, a.ty, a.tz, self.override_dt)
             return cmd
-        u = self.chain.control(sp, self.est, self.dt, armed, self.airborne)
+        chain = self.chain
+        u = chain.control(sp, self.est, self.dt, armed, self.airborne)
+        self.ctrl = chain.ctrl  # (FC_CTRL may have switched it)
+        self.flying = chain.flying
+        self.saturated = chain.saturated
         if not (_isfinite(u[0]) and _isfinite(u[1]) and _isfinite(u[2]) and _isfinite(u[3])):
             self.nonfinite += 1  # defence in depth: the mixer already never returns NaN
             u[0] = u[1] = u[2] = u[3] = 0.0

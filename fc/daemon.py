@@ -74,6 +74,7 @@ class DaemonConfig:
     wait_msg_every_s: float = 3.0
     sim_silent_s: float = 3.0
     quiet: bool = False
+    log_ab_s: float = 0.0  # benchmark: > 0 turns the flight log on and off every log_ab_s of wall time
 
 
 class Ring:
@@ -167,6 +168,13 @@ class Daemon:
         self._last_sensor_wall = 0.0
         self._warned_stale = False
         self._hil_told: set = set()
+        # --log-ab (benchmark): logging alternates on / off in windows of wall time; per state the
+        # steps and the wall time are summed, so the drift of a shared VM cancels out
+        self._log_on = True
+        self._ab_ns = int(cfg.log_ab_s * 1e9) if cfg.log_dir and cfg.log_ab_s > 0 else 0
+        self._ab_next = 0
+        self._ab_start = (0, 0)  # (perf ns, steps) at the start of the current window
+        self._ab = {True: [0, 0, 0], False: [0, 0, 0]}  # state -> [steps, ns, windows]
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
@@ -251,14 +259,30 @@ class Daemon:
         self._t_last_ns = t_sent
         # after the reply: nothing below delays the simulator
         if self.logger is not None:
-            try:
-                self.logger.log_step(core, getattr(commander, "custom_mode", 0), commander.armed, t)
-            except Exception as exc:
-                self._fault("flight log", exc)
+            if self._ab_ns and t_sent >= self._ab_next:
+                self._ab_window(t_sent)
+            if self._log_on:
+                try:
+                    self.logger.log_step(core, getattr(commander, "custom_mode", 0), commander.armed, t)
+                except Exception as exc:
+                    self._fault("flight log", exc)
         try:
             self.gcs.tick(t)
         except Exception as exc:
             self._fault("gcs tick", exc)
+
+    def _ab_window(self, now_ns: int) -> None:
+        """--log-ab: close the current window (its steps and wall time go to its state) and
+        switch logging over."""
+        t0, n0 = self._ab_start
+        if t0:
+            acc = self._ab[self._log_on]
+            acc[0] += self.steps - n0
+            acc[1] += now_ns - t0
+            acc[2] += 1
+            self._log_on = not self._log_on
+        self._ab_start = (now_ns, self.steps)
+        self._ab_next = now_ns + self._ab_ns
 
     def _on_sensor(self, t_rx: int, m) -> None:
         t = m.time_usec
@@ -610,6 +634,16 @@ class Daemon:
                         "errors": dict(getattr(g, "errors", {})),
                         "refused": getattr(self.commander, "refused", 0)}  # hostile values refused
         d["failsafes"] = list(getattr(getattr(self.commander, "fs", None), "history", []))
+        if self._ab_ns:
+            sps = {k: (v[0] / (v[1] * 1e-9) if v[1] else 0.0) for k, v in self._ab.items()}
+            d["log_ab"] = {
+                "window_s": self._ab_ns * 1e-9,
+                "on": {"steps": self._ab[True][0], "wall_s": round(self._ab[True][1] * 1e-9, 3),
+                       "windows": self._ab[True][2], "steps_per_s": sps[True]},
+                "off": {"steps": self._ab[False][0], "wall_s": round(self._ab[False][1] * 1e-9, 3),
+                        "windows": self._ab[False][2], "steps_per_s": sps[False]},
+                "overhead_pct": 100.0 * (1.0 - sps[True] / sps[False]) if sps[False] and sps[True] else None,
+            }
         if not self.lockstep:
             total = self.ticks + self.missed
             d["realtime"] = {

@@ -54,6 +54,20 @@ class AsmcController(Tunable):
         self.tilt_limited = False
         self.acc_sp_x = self.acc_sp_y = 0.0
         self.roll_c = self.pitch_c = 0.0
+        self._publish()
+
+    def _publish(self) -> None:
+        """Copy the surfaces and set-points the flight log reads every step into plain attributes
+        (s_z m/s, s_roll / s_pitch / s_yaw rad/s, roll_d / pitch_d / yaw_d rad): an attribute
+        read costs a fraction of a property call."""
+        alt, att = self.alt, self.att
+        self.s_z = alt.s
+        self.s_roll = att.s_roll
+        self.s_pitch = att.s_pitch
+        self.s_yaw = att.s_yaw
+        self.roll_d = att.roll_d
+        self.pitch_d = att.pitch_d
+        self.yaw_d = att.yaw_d
 
     def _derive(self) -> None:
         self._tan_tilt = _tan(self.tilt_max)
@@ -84,18 +98,11 @@ class AsmcController(Tunable):
     def mass_hat(self, m: float) -> None:
         self.alt.m_hat = self.alt._project(float(m))
 
-    s_z = property(lambda self: self.alt.s)
     e_z = property(lambda self: self.alt.e)
     w_reg = property(lambda self: self.alt.w)
     u1 = property(lambda self: self.alt.u1)
     dm_hat = property(lambda self: self.alt.dm_hat)
     adapting = property(lambda self: self.alt.adapting)
-    s_roll = property(lambda self: self.att.s_roll)
-    s_pitch = property(lambda self: self.att.s_pitch)
-    s_yaw = property(lambda self: self.att.s_yaw)
-    roll_d = property(lambda self: self.att.roll_d)
-    pitch_d = property(lambda self: self.att.pitch_d)
-    yaw_d = property(lambda self: self.att.yaw_d)
     e_roll = property(lambda self: self.att.e_roll)
     e_pitch = property(lambda self: self.att.e_pitch)
     e_yaw = property(lambda self: self.att.e_yaw)
@@ -120,6 +127,7 @@ class AsmcController(Tunable):
         w.tx = w.ty = w.tz = 0.0
         self.input_fault = False
         self.roll_c, self.pitch_c = roll, pitch
+        self._publish()
 
     def update(self, est: StateEstimate, ref: Reference, dt: float) -> Wrench:
         x = est.x
@@ -180,6 +188,14 @@ class AsmcController(Tunable):
         w.tx = att.tx
         w.ty = att.ty
         w.tz = att.tz
+        # _publish(), written out (every step)
+        self.s_z = alt.s
+        self.s_roll = att.s_roll
+        self.s_pitch = att.s_pitch
+        self.s_yaw = att.s_yaw
+        self.roll_d = att.roll_d
+        self.pitch_d = att.pitch_d
+        self.yaw_d = att.yaw_d
         return w
 
 
