@@ -8,7 +8,7 @@
   HIL_ACTUATOR_CONTROLS sent (the median run's).
 - ``rt_lateness_us_p50`` / ``rt_lateness_us_p99`` / ``rt_missed_pct``: ``--realtime`` at 500 Hz for 10 s.
 - ``logging_overhead_pct``: lockstep steps/s with logging against without, within the same run
-  (``fc --log-ab``: the log is on in every other 0.25 s window of wall time; this VM drifts more
+  (``fc --log-ab``: the log is on in every other 0.1 s window of wall time; this VM drifts more
   from run to run than logging costs), median of ``repeat`` runs; ``lockstep_steps_per_s_logging``
   the logging windows' steps/s.
 - ``lockstep_cpu``: where the lockstep runs put the two processes. By default (``cpu="auto"``) both
@@ -59,7 +59,7 @@ def pick_cpu(cpu) -> int | None:
     return int(cpu)
 
 
-LOG_AB_S = 0.25  # logging-cost runs: logging on and off in alternate windows of this much wall time
+LOG_AB_S = 0.1  # logging-cost runs: logging on and off in alternate windows of this much wall time
 
 
 def _lockstep_run(duration_s: float, log: bool, cpu: int | None = None) -> dict:

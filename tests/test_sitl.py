@@ -418,6 +418,31 @@ def test_takeoff_and_hover_udp(sitl, tmp_path):
     assert abs(-log["z"][armed][-1] - 2.0) < 0.15  # the estimate agrees with the truth
 
 
+def test_log_ab_measures_logging_within_one_run(sitl, tmp_path):
+    """fc --log-ab S (the logging-cost benchmark): the log is kept in every other window of S s of
+    wall time; the stats give steps and wall time with and without, and the log holds about half
+    the armed steps (whole windows, stamped in order)."""
+    logs = tmp_path / "logs"
+    s = sitl(duration=30.0, fc_args=["--log-dir", str(logs), "--log-ab", "0.05"])
+    _arm_and_takeoff(s, 1.0)
+    _fly_until_sim_exits(s)
+    st = _stop_fc(s)
+    ab = st["log_ab"]
+    assert ab["window_s"] == pytest.approx(0.05)
+    on, off = ab["on"], ab["off"]
+    assert on["windows"] >= 2 and off["windows"] >= 2 and abs(on["windows"] - off["windows"]) <= 1, ab
+    assert on["steps"] > 0 and off["steps"] > 0 and on["steps"] + off["steps"] <= st["steps"]
+    assert on["steps_per_s"] > 0 and off["steps_per_s"] > 0 and ab["overhead_pct"] is not None
+    from mavlink_tools.logs import latest_log, load_flight
+
+    log = load_flight(latest_log(logs))
+    t_us = log["timestamp"]
+    assert (t_us[1:] > t_us[:-1]).all()
+    gaps = (t_us[1:] - t_us[:-1]) > 2000  # the windows without logging (and disarmed 5 Hz records)
+    assert gaps.sum() >= 2
+    assert 0.2 * st["steps"] < len(t_us) < 0.8 * st["steps"]
+
+
 def test_mass_change_mass_estimate(sitl):
     """scenarios/mass_change.toml: the true mass steps 0.486 -> 0.686 kg at t = 10 s; MASS_EST
     (NAMED_VALUE_FLOAT, simulated time_boot_ms) must be within 3 % of it before t = 20 s."""
@@ -527,6 +552,9 @@ def test_fc_bad_arguments_one_line_exit_2(procs, tmp_path):
         (["--param", "MIS_TAKEOFF_ALT"], "NAME=VALUE"),
         (["--airframe", str(tmp_path / "none.toml")], "not found"),
         (["--rate", "0"], "--rate"),
+        (["--log-ab", "0.1"], "--log-ab needs --log-dir"),
+        (["--log-ab", "nan", "--log-dir", str(tmp_path / "ab")], "--log-ab nan"),
+        (["--log-ab", "-1", "--log-dir", str(tmp_path / "ab")], "--log-ab -1"),
     ]
     bad_af = tmp_path / "bad_af.toml"
     bad_af.write_text("[vehicle]\nmas = 1.0\n")
