@@ -245,9 +245,10 @@ class Bridge:
         """Lockstep: the HIL_ACTUATOR_CONTROLS echoing ``want_us`` -> ActuatorCommand, or None if
         stopped. Resends the sample after ``reply_timeout_s`` without an answer.
 
-        The hot path is one poll (it returns at once when the reply is already there) and one recv
-        of the one datagram it announced; the clock, the link's news, the resend timer and the
-        status line are looked at only when that did not bring the reply."""
+        The hot path is one blocking recvfrom on UDP (``link.blocking_wait``), else one poll (it
+        returns at once when the reply is already there) and one recv of the one datagram it
+        announced; the clock, the link's news, the resend timer, the stop flag and the status
+        line are looked at only when that did not bring the reply."""
         link = self.link
         cmd = self.cmd
         timeout = self.cfg.reply_timeout_s
@@ -255,13 +256,19 @@ class Bridge:
         mono = time.monotonic
         resend_at = mono() + timeout
         fd = self._poll_link_fd
-        if fd >= 0 and gen == self._poll_gen and not link.events:  # the sockets did not change
+        if link.blocking_wait and fd >= 0 and gen == self._poll_gen and not link.events:
+            # UDP: one blocking recvfrom (up to hil.WAIT_S; a signal is seen after it)
+            for _t, m in link.recv1(0):
+                if m.__class__ is _FastAct and m.time_usec == want_us:
+                    return hil.msg_to_cmd(m, cmd)
+                self._not_the_reply(m, want_us)
+        elif fd >= 0 and gen == self._poll_gen and not link.events:  # the sockets did not change
             try:
                 ev = self._poller.poll(int(min(timeout, 0.5) * 1000.0 + 0.999))
             except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
                 ev = ()
             if len(ev) == 1 and ev[0][0] == fd:
-                for _t, m in link.recv(1):
+                for _t, m in (link.recv1() if link.transport_udp else link.recv(1)):
                     if m.__class__ is _FastAct and m.time_usec == want_us:
                         return hil.msg_to_cmd(m, cmd)
                     self._not_the_reply(m, want_us)

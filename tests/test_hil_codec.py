@@ -630,6 +630,47 @@ def _recv_until(link, n=1, timeout=2.0, service=()):
     return out
 
 
+def test_recv1_is_recv_of_one_datagram():
+    """The lockstep hot path (UDP links' recv1) gives what recv(1) gives, datagram by datagram:
+    the fast-path sample, other messages through pymavlink, nothing for a foreign sender, bad
+    data counted, an empty result when nothing is waiting; the same counters."""
+    def drive(use_recv1: bool):
+        ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
+        sim = hil.SimUdpServer(ep)
+        fc = hil.FcUdpLink(ep)
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            fc.send(hil.heartbeat_msg())
+            _recv_until(sim)
+            assert list(fc.recv1() if use_recv1 else fc.recv(1)) == []  # nothing waiting
+            frames = [sim.encode_sensor(_sample(time_us=2000)), sim.pack(hil.gps_to_msg(GpsSample(time_us=3, lat_deg=47.0,
+                      lon_deg=8.0, alt_m=500.0))), b"\xfd\x05garbage", sim.encode_sensor(_sample(time_us=4000)),
+                      sim.codec.encode_truth(6000, _RandTruth(random.Random(2)))]
+            for i, f in enumerate(frames):
+                sim.send_bytes(f)
+                if i == 2:
+                    stranger.sendto(f, ("127.0.0.1", fc.local_port))  # a foreign sender too
+            time.sleep(0.05)
+            seen = []
+            for _ in range(len(frames) + 2):  # one datagram per call (and the stranger's)
+                got = list(fc.recv1() if use_recv1 else fc.recv(1))
+                assert len(got) <= 1
+                seen.append([(type(m).__name__, m.get_msgId(), getattr(m, "time_usec", None)) for _, m in got])
+            assert seen[-1] == []  # all read: one call per datagram
+            return seen, (fc.rx_packets, fc.rx_foreign, fc.bad, fc.codec.fast_rx)
+        finally:
+            stranger.close()
+            sim.close()
+            fc.close()
+
+    a, ca = drive(True)
+    b, cb = drive(False)
+    flat = lambda seen: [x for g in seen for x in g]  # noqa: E731
+    assert flat(a) == flat(b) and ca == cb
+    assert [x[0] for x in flat(a)] == ["FastSensor", "MAVLink_hil_gps_message", "FastSensor", "FastTruth"]
+    assert ca[1] == 1 and ca[2] == 1 and ca[3] == 3  # one foreign, one bad, three fast
+
+
 def test_udp_link_pair_heartbeat_first_and_peer_filtering():
     ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
     sim = hil.SimUdpServer(ep)

@@ -744,6 +744,8 @@ class HilLink:
 
     side = "?"
     FAST_RX: tuple = ()  # message ids the codec decodes with the fast path (what the peer sends per step)
+    transport_udp = False  # (the UDP links: True, and recv1())
+    blocking_wait = False  # (SimUdpServer: recv1(0) waits)
 
     def __init__(self, endpoint: Endpoint, sysid: int, compid: int):
         self.endpoint = endpoint
@@ -816,7 +818,13 @@ _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 
 
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)  # a non-blocking call on a blocking socket
+WAIT_S = 0.1  # SimUdpServer.recv1(0): the longest blocking wait (a signal is seen within it)
+
+
 class _UdpMixin:
+    transport_udp = True  # one message per datagram: recv1() is the hot path
+
     def recv(self, limit: int = 0) -> list:
         out = []
         sock = self.sock
@@ -828,7 +836,7 @@ class _UdpMixin:
                 break
             n += 1
             try:
-                data, addr = sock.recvfrom(65535)
+                data, addr = sock.recvfrom(65535, _DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:  # ICMP from an earlier send; harmless on UDP
@@ -854,6 +862,38 @@ class _UdpMixin:
                 for m in msgs:
                     out.append((t, m))
         return out
+
+    def recv1(self, flags: int = _DONTWAIT):
+        """The lockstep hot path: at most one datagram, the same outcome as ``recv(1)`` (a
+        sequence of (perf_counter_ns at receipt, message); empty when nothing was waiting), with
+        the per-step message of the peer written out: one ``recvfrom``, the address check and the
+        fast decoder. Datagrams are parsed one by one (``feed(data, True)`` resets a partial
+        frame), so pymavlink's parser never holds bytes here and the fast path needs no check.
+        ``flags`` 0 on a link with ``blocking_wait``: wait for the datagram (up to WAIT_S)."""
+        try:
+            data, addr = self.sock.recvfrom(65535, flags)
+        except (OSError, AttributeError):  # nothing waiting, an ICMP error, no socket (as recv(1))
+            return ()
+        t = _perf_ns()
+        if addr == self.peer:
+            codec = self.codec
+            fast = codec._fast
+            if fast is not None:
+                m = fast(data)
+                if m is not None:
+                    codec.fast_rx += 1
+                    self.last_rx_wall = _monotonic()
+                    self.rx_packets += 1
+                    return ((t, m),)
+        elif not self._accept(addr, data):
+            self.rx_foreign += 1
+            return ()
+        msgs = self.codec.feed(data, True)
+        if not msgs:
+            return ()
+        self.last_rx_wall = _monotonic()
+        self.rx_packets += len(msgs)
+        return [(t, m) for m in msgs]
 
     def _accept(self, addr, data) -> bool:  # noqa: ARG002
         """A datagram from an address that is not the peer's: True to take it (and that sender)."""
@@ -917,7 +957,18 @@ class SimUdpServer(_UdpMixin, HilLink):
             s.close()
             why = "address already in use" if exc.errno == errno.EADDRINUSE else exc.strerror
             raise LinkError(f"cannot listen on {endpoint}: {why}") from None
+        # A blocking socket with a receive timeout: the lockstep wait for the reply is then one
+        # recvfrom (recv1(0)) instead of a poll and a recvfrom; every other call passes
+        # MSG_DONTWAIT. Without MSG_DONTWAIT / SO_RCVTIMEO: non-blocking, the host polls first.
         s.setblocking(False)
+        if _DONTWAIT:
+            try:
+                us = int(WAIT_S * 1e6)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", us // 1_000_000, us % 1_000_000))
+                s.setblocking(True)
+                self.blocking_wait = True
+            except (OSError, struct.error):
+                s.setblocking(False)
         self.sock = s
         self.peer_timeout_s = peer_timeout_s
 
@@ -945,7 +996,7 @@ class SimUdpServer(_UdpMixin, HilLink):
         if self.peer is None:
             return False
         try:
-            self.sock.sendto(buf, self.peer)
+            self.sock.sendto(buf, _DONTWAIT, self.peer)
             self.tx_packets += 1
             return True
         except (BlockingIOError, InterruptedError, ConnectionRefusedError, OSError):
