@@ -741,8 +741,17 @@ class Commander:
             r.gripper = None
 
     # --- the step -------------------------------------------------------------------------------
+    PERIOD_US = 4000  # the commander and navigator run at 250 Hz of simulated time (at most)
+
     def update(self, now_us: int, est: StateEstimate) -> Setpoint:
-        dt = 0.0 if self._last_us is None else max(0.0, min(0.1, (now_us - self._last_us) * 1e-6))
+        """Modes, failsafes and the navigator, once per PERIOD_US of simulated time: a sample that
+        comes sooner (the 500 Hz loop: every other one) gets the last setpoint back at once. The
+        controller and the estimator still run on every sample; PX4 runs its commander at 100 Hz
+        and its navigator slower still. dt is the time since the last real update."""
+        last = self._last_us
+        if last is not None and 0 <= now_us - last < self.PERIOD_US:
+            return self.nav.sp
+        dt = 0.0 if last is None else max(0.0, min(0.1, (now_us - last) * 1e-6))
         self._last_us = now_us
         self.now_us = now_us
         self.est = est

@@ -8,7 +8,7 @@ Lockstep (default), PX4's SimulatorMavlink contract::
 
     HIL_SENSOR(time_usec) -> core.estimate -> commander.update -> core.control
                           -> exactly one HIL_ACTUATOR_CONTROLS(time_usec, flags=1)   (sent at once)
-                          -> flight log record, gcs.tick(time_usec)                  (after the reply)
+                          -> flight log record, gcs.tick(time_usec)   (after the reply; 250 Hz of sim time)
     HIL_GPS               -> core.update_gps
     HIL_STATE_QUATERNION  -> ignored (ground truth: never used for control)
 
@@ -56,6 +56,7 @@ RING = 1 << 14  # latency / lateness samples kept (the most recent)
 SPIN_S = 0.0003  # realtime: busy-wait this tail before each deadline (poll wakes up late)
 HOUSEKEEPING_S = 0.5  # lockstep: link service / heartbeat / messages at least this often (wall time)
 SWEEP_S = 0.002  # lockstep: ground-station sockets polled at least this often (wall time) while stepping
+GCS_TICK_US = 4000  # streams, heartbeats and STATUSTEXT go out at most 4 ms of simulated time late (250 Hz)
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
@@ -168,6 +169,7 @@ class Daemon:
         self._last_sensor_wall = 0.0
         self._warned_stale = False
         self._hil_told: set = set()
+        self._gcs_due = 0  # simulated time of the next gcs.tick
         # --log-ab (benchmark): logging alternates on / off in windows of wall time; per state the
         # steps and the wall time are summed, so the drift of a shared VM cancels out
         self._log_on = True
@@ -266,10 +268,13 @@ class Daemon:
                     self.logger.log_step(core, getattr(commander, "custom_mode", 0), commander.armed, t)
                 except Exception as exc:
                     self._fault("flight log", exc)
-        try:
-            self.gcs.tick(t)
-        except Exception as exc:
-            self._fault("gcs tick", exc)
+        due = self._gcs_due
+        if not 0 < due - t <= GCS_TICK_US:  # the GCS link at 250 Hz of simulated time (or a new clock)
+            self._gcs_due = t + GCS_TICK_US
+            try:
+                self.gcs.tick(t)
+            except Exception as exc:
+                self._fault("gcs tick", exc)
 
     def _ab_window(self, now_ns: int) -> None:
         """--log-ab: close the current window (its steps and wall time go to its state) and
@@ -312,7 +317,8 @@ class Daemon:
     def _on_hil(self, limit: int = 0) -> int:
         """Handle what the HIL socket has (at most ``limit`` datagrams, 0 = all); the number of
         messages."""
-        msgs = self.link.recv(limit)
+        link = self.link
+        msgs = link.recv1() if limit == 1 and link.transport_udp else link.recv(limit)
         for t_rx, m in msgs:
             if m.__class__ is _FastSensor:  # the step's sample, from the codec's fast path
                 try:
