@@ -450,3 +450,27 @@ def test_mission_replaced_in_flight_holds(rig):
     c.mission.clear()
     c.mission_changed()
     assert c.mode == "HOLD" and c.in_air
+
+
+def test_commander_runs_at_250_hz_whatever_the_sample_rate():
+    """Commander.update does its work (modes, failsafes, navigator) once per PERIOD_US of
+    simulated time; samples in between get the last setpoint back untouched. A new clock (time
+    going back) runs at once."""
+    r = Rig()
+    c = r.c
+    calls = []
+    real = c.nav.update
+    c.nav.update = lambda *a, **k: calls.append(a[0]) or real(*a, **k)  # dt of each real update
+    for rate_hz in (250, 500, 1000):
+        calls.clear()
+        dt_us = 1_000_000 // rate_hz
+        t0 = r.t
+        for k in range(1, rate_hz + 1):  # one second
+            sp = c.update(t0 + k * dt_us, r.core.est)
+            assert sp is c.nav.sp
+        r.t = t0 + rate_hz * dt_us
+        assert len(calls) == 250, (rate_hz, len(calls))
+        assert all(d == pytest.approx(0.004) for d in calls[1:])
+    n = len(calls)
+    c.update(1000, r.core.est)  # a restarted simulation
+    assert len(calls) == n + 1
