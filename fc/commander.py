@@ -159,6 +159,7 @@ class Commander:
         self.runner = MissionRunner(store, self.nav, self.mission)
         self.armed = False
         self.main_mode, self.sub_mode = MODES["HOLD"]
+        self.custom_mode = custom_mode_of(self.main_mode, self.sub_mode)  # PX4 layout; kept with the mode
         self.in_air = False
         self.home: Home | None = None
         self.home_version = 0
@@ -194,10 +195,6 @@ class Commander:
         self._fs_dt = 0.0
 
     # --- state views ----------------------------------------------------------------------------
-    @property
-    def custom_mode(self) -> int:
-        return custom_mode_of(self.main_mode, self.sub_mode)
-
     @property
     def mode(self) -> str:
         return mode_name(self.main_mode, self.sub_mode)
@@ -237,6 +234,7 @@ class Commander:
         m = MODES[name]
         if (self.main_mode, self.sub_mode) != m:
             self.main_mode, self.sub_mode = m
+            self.custom_mode = custom_mode_of(*m)
             self.changed = True
             if announce:
                 self.event(SEV_INFO, f"Mode: {name}")

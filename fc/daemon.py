@@ -265,7 +265,7 @@ class Daemon:
                 self._ab_window(t_sent)
             if self._log_on:
                 try:
-                    self.logger.log_step(core, getattr(commander, "custom_mode", 0), commander.armed, t)
+                    self.logger.log_step(core, commander.custom_mode, commander.armed, t)
                 except Exception as exc:
                     self._fault("flight log", exc)
         due = self._gcs_due

@@ -143,7 +143,7 @@ class Bridge:
         world, link = self.world, self.link
         gps = world.gps_due()
         if gps is not None:
-            link.send(hil.gps_to_msg(gps))
+            link.send_bytes(link.codec.encode_gps(gps))  # == pack(gps_to_msg(gps))
             self.gps_sent += 1
         buf = link.codec.encode_sensor(sample)  # == pack(sensor_to_msg(sample)), byte for byte
         self._sensor_buf = buf

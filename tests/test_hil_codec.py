@@ -401,6 +401,43 @@ def test_fast_encode_truth_is_pymavlink_byte_for_byte():
     assert n > 1000 and bytes(out) == f.getvalue()
 
 
+def _rand_gps(rng: random.Random) -> GpsSample:
+    g = GpsSample()
+    for k in ("lat_deg", "lon_deg", "alt_m", "vn", "ve", "vd", "eph_m", "epv_m"):
+        r = rng.random()
+        setattr(g, k, rng.choice([math.nan, math.inf, -math.inf, 0.0, 1e12, -1e12]) if r < 0.15
+                else rng.uniform(-200.0, 200.0) if r < 0.9 else _rand_float(rng))
+    g.time_us = rng.choice([0, 2000, rng.getrandbits(40), rng.getrandbits(64)])
+    g.fix_type = rng.choice([0, 1, 2, 3, 3, 3])
+    g.satellites = rng.choice([0, 10, 255, 300, -5])
+    return g
+
+
+def test_fast_encode_gps_is_pymavlink_byte_for_byte():
+    rng = random.Random(11)
+    f = io.BytesIO()
+    ref = mavlink.MAVLink(f, 1, 51)
+    slow, fast = hil.Codec(1, 51), hil.Codec(1, 51)
+    out = bytearray()
+    for i in range(1500):
+        g = _rand_gps(rng)
+        want = slow.pack(hil.gps_to_msg(g))
+        got = fast.encode_gps(g)
+        assert got == want, (i, vars(g) if hasattr(g, "__dict__") else g)
+        ref.send(hil.gps_to_msg(g))
+        out += got
+    assert bytes(out) == f.getvalue()
+
+
+def _rand_gps_msg(rng: random.Random):
+    z = lambda v: v if rng.random() < 0.8 else 0  # noqa: E731 - trailing zeros MAVLink 2 trims
+    return mavlink.MAVLink_hil_gps_message(
+        rng.getrandbits(64), z(rng.randrange(256)), z(rng.randrange(-2**31, 2**31)), z(rng.randrange(-2**31, 2**31)),
+        z(rng.randrange(-2**31, 2**31)), z(rng.randrange(65536)), z(rng.randrange(65536)), z(rng.randrange(65536)),
+        z(rng.randrange(-32768, 32768)), z(rng.randrange(-32768, 32768)), z(rng.randrange(-32768, 32768)),
+        z(rng.randrange(65536)), z(rng.randrange(256)), z(rng.randrange(256)), z(rng.randrange(65536)))
+
+
 def _rand_truth_msg(rng: random.Random):
     return mavlink.MAVLink_hil_state_quaternion_message(
         rng.getrandbits(64), [_rand_float(rng) for _ in range(4)], *[_rand_float(rng) for _ in range(3)],
@@ -423,7 +460,7 @@ def _rand_actuator_msg(rng: random.Random):
 
 
 @pytest.mark.parametrize("msg_id, make", [(107, _rand_sensor_msg), (93, _rand_actuator_msg),
-                                          (115, _rand_truth_msg)])
+                                          (115, _rand_truth_msg), (113, _rand_gps_msg)])
 def test_fast_decode_equals_pymavlink(msg_id, make):
     rng = random.Random(msg_id)
     fast = hil.Codec(0, 0, fast=(msg_id,))
@@ -443,6 +480,12 @@ def test_fast_decode_equals_pymavlink(msg_id, make):
                     for k in SensorSample.__slots__] == \
                 [_bits(getattr(sb, k)) if isinstance(getattr(sb, k), float) else getattr(sb, k)
                  for k in SensorSample.__slots__]
+        elif msg_id == 113:
+            ga, gb = hil.msg_to_gps(a), hil.msg_to_gps(b)
+            assert [struct.pack("<d", getattr(ga, k)) if isinstance(getattr(ga, k), float) else getattr(ga, k)
+                    for k in GpsSample.__slots__] == \
+                [struct.pack("<d", getattr(gb, k)) if isinstance(getattr(gb, k), float) else getattr(gb, k)
+                 for k in GpsSample.__slots__]
         elif msg_id == 115:
             ta, tb = hil.msg_to_truth(a), hil.msg_to_truth(b)
             assert [struct.pack("<d", v) for v in ta[1:]] == [struct.pack("<d", v) for v in tb[1:]]
@@ -542,7 +585,8 @@ def test_fast_decode_not_with_bytes_pending_in_the_stream_parser():
 
 
 def test_links_use_the_fast_path_each_way_and_encode_like_pymavlink():
-    assert hil.FcUdpLink.FAST_RX == hil.FcTcpLink.FAST_RX == (hil.MSG_HIL_SENSOR, hil.MSG_HIL_STATE_QUATERNION)
+    assert hil.FcUdpLink.FAST_RX == hil.FcTcpLink.FAST_RX == (hil.MSG_HIL_SENSOR, hil.MSG_HIL_STATE_QUATERNION,
+                                                            hil.MSG_HIL_GPS)
     assert hil.SimUdpServer.FAST_RX == hil.SimTcpServer.FAST_RX == (hil.MSG_HIL_ACTUATOR_CONTROLS,)
     ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
     sim = hil.SimUdpServer(ep)
@@ -667,8 +711,8 @@ def test_recv1_is_recv_of_one_datagram():
     b, cb = drive(False)
     flat = lambda seen: [x for g in seen for x in g]  # noqa: E731
     assert flat(a) == flat(b) and ca == cb
-    assert [x[0] for x in flat(a)] == ["FastSensor", "MAVLink_hil_gps_message", "FastSensor", "FastTruth"]
-    assert ca[1] == 1 and ca[2] == 1 and ca[3] == 3  # one foreign, one bad, three fast
+    assert [x[0] for x in flat(a)] == ["FastSensor", "FastGps", "FastSensor", "FastTruth"]
+    assert ca[1] == 1 and ca[2] == 1 and ca[3] == 4  # one foreign, one bad, four fast
 
 
 def test_udp_link_pair_heartbeat_first_and_peer_filtering():

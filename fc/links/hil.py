@@ -136,15 +136,17 @@ EPH_UNKNOWN = 65535
 COG_MIN_SPEED = 0.05  # m/s: below this the course over ground is 'unknown' (65535)
 
 
-def gps_to_msg(g: GpsSample) -> mavlink.MAVLink_hil_gps_message:
-    """GpsSample -> HIL_GPS (degE7, mm AMSL, cm/s, cdeg, cm)."""
+def gps_fields(g: GpsSample) -> tuple:
+    """HIL_GPS's field values in pymavlink's argument order (time_usec, fix_type, lat, lon, alt,
+    eph, epv, vel, vn, ve, vd, cog, satellites_visible, id, yaw) from a GpsSample: degE7, mm AMSL,
+    cm/s, cdeg, cm."""
     vn, ve, vd = _f(g.vn), _f(g.ve), _f(g.vd)
     speed = math.hypot(vn, ve)
     if speed >= COG_MIN_SPEED:
         cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
     else:
         cog = COG_UNKNOWN
-    return mavlink.MAVLink_hil_gps_message(
+    return (
         int(g.time_us),
         int(g.fix_type),
         _clamp_int(g.lat_deg * 1e7, -900000000, 900000000),
@@ -161,6 +163,11 @@ def gps_to_msg(g: GpsSample) -> mavlink.MAVLink_hil_gps_message:
         0,
         0,
     )
+
+
+def gps_to_msg(g: GpsSample) -> mavlink.MAVLink_hil_gps_message:
+    """GpsSample -> HIL_GPS (units: :func:`gps_fields`)."""
+    return mavlink.MAVLink_hil_gps_message(*gps_fields(g))
 
 
 def msg_to_gps(m, out: GpsSample | None = None) -> GpsSample:
@@ -406,12 +413,14 @@ def parse_endpoint(text: str, protos: tuple[str, ...] = ("udp", "tcp")) -> Endpo
 # CRC-16/MCRF4XX through binascii). tests/test_hil_codec.py proves it equal to pymavlink: the
 # same bytes (sequence numbers included) when encoding, the same field values when decoding, and
 # anything that is not exactly one valid, unsigned MAVLink 2 frame of those ids goes to pymavlink.
-# (HIL_GPS, 10 Hz, stays with pymavlink: it costs well under 1 us per step.)
+# HIL_GPS (10 Hz) has one too.
 _SENSOR_CLS = mavlink.MAVLink_hil_sensor_message
 _ACT_CLS = mavlink.MAVLink_hil_actuator_controls_message
 _SENSOR_S = _SENSOR_CLS.unpacker  # "<QfffffffffffffIB", 65 bytes
 _ACT_S = _ACT_CLS.unpacker  # "<QQ16fB", 81 bytes
 _STATE_CLS = mavlink.MAVLink_hil_state_quaternion_message
+_GPS_CLS = mavlink.MAVLink_hil_gps_message
+_GPS_S = _GPS_CLS.unpacker  # "<QiiiHHHhhhHBBBH", 39 bytes (wire order; fieldnames order differs)
 _STATE_S = _STATE_CLS.unpacker  # "<Q4ffffiiihhhHHhhh", 64 bytes
 _HDR_S = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid (after the magic)
 _CRC_S = struct.Struct("<H")
@@ -536,6 +545,44 @@ class FastTruth(NamedTuple):
         return self.seq
 
 
+class FastGps(NamedTuple):
+    """A HIL_GPS decoded by the fast path (see :class:`FastSensor`), in pymavlink's field order."""
+
+    time_usec: int
+    fix_type: int
+    lat: int
+    lon: int
+    alt: int
+    eph: int
+    epv: int
+    vel: int
+    vn: int
+    ve: int
+    vd: int
+    cog: int
+    satellites_visible: int
+    id: int
+    yaw: int
+    seq: int
+    src_system: int
+    src_component: int
+
+    def get_msgId(self) -> int:  # noqa: N802
+        return MSG_HIL_GPS
+
+    def get_type(self) -> str:
+        return "HIL_GPS"
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self.src_system
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self.src_component
+
+    def get_seq(self) -> int:
+        return self.seq
+
+
 # A frame qualifies for the fast path when it is exactly one unsigned MAVLink 2 frame (magic 0xFD,
 # incompat and compat flags 0) of that id, no longer than the message's full payload, with a valid
 # CRC; the payload is then zero-padded back to its full size (MAVLink 2 trims trailing zeros), as
@@ -543,9 +590,11 @@ class FastTruth(NamedTuple):
 _SENSOR_EXTRA = bytes((_SENSOR_CLS.crc_extra,))
 _ACT_EXTRA = bytes((_ACT_CLS.crc_extra,))
 _STATE_EXTRA = bytes((_STATE_CLS.crc_extra,))
+_GPS_EXTRA = bytes((_GPS_CLS.crc_extra,))
 _SENSOR_MAX = _SENSOR_S.size + 12  # frame length with the full payload
 _ACT_MAX = _ACT_S.size + 12
 _STATE_MAX = _STATE_S.size + 12
+_GPS_MAX = _GPS_S.size + 12
 _ZEROS = bytes(128)
 _tuple_new = tuple.__new__
 
@@ -589,13 +638,28 @@ def fast_decode_truth(data: bytes) -> FastTruth | None:
     return _tuple_new(FastTruth, (t[0], t[1:5]) + t[5:] + (data[4], data[5], data[6]))
 
 
+def fast_decode_gps(data: bytes) -> FastGps | None:
+    """``data`` exactly one valid HIL_GPS frame -> its fields, else None."""
+    n = len(data)
+    if n < 12 or n > _GPS_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
+            or data[7] != MSG_HIL_GPS or data[8] or data[9]:
+        return None
+    end = n - 2
+    if crc16(data[1:end] + _GPS_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
+        return None
+    w = _GPS_S.unpack(data[10:end] if n == _GPS_MAX else data[10:end] + _ZEROS[:_GPS_MAX - n])
+    # wire order (time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, sats, id, yaw)
+    return _tuple_new(FastGps, (w[0], w[11]) + w[1:11] + w[12:] + (data[4], data[5], data[6]))
+
+
 _FAST_DECODERS = {MSG_HIL_SENSOR: fast_decode_sensor, MSG_HIL_ACTUATOR_CONTROLS: fast_decode_actuator,
-                  MSG_HIL_STATE_QUATERNION: fast_decode_truth}
+                  MSG_HIL_STATE_QUATERNION: fast_decode_truth, MSG_HIL_GPS: fast_decode_gps}
 _SENSOR_ID3 = bytes((MSG_HIL_SENSOR & 0xFF, (MSG_HIL_SENSOR >> 8) & 0xFF, MSG_HIL_SENSOR >> 16))
 _ACT_ID3 = bytes((MSG_HIL_ACTUATOR_CONTROLS & 0xFF, (MSG_HIL_ACTUATOR_CONTROLS >> 8) & 0xFF,
                   MSG_HIL_ACTUATOR_CONTROLS >> 16))
 _STATE_ID3 = bytes((MSG_HIL_STATE_QUATERNION & 0xFF, (MSG_HIL_STATE_QUATERNION >> 8) & 0xFF,
                     MSG_HIL_STATE_QUATERNION >> 16))
+_GPS_ID3 = bytes((MSG_HIL_GPS & 0xFF, (MSG_HIL_GPS >> 8) & 0xFF, MSG_HIL_GPS >> 16))
 # whole_groups() of the fields_updated values a simulator sends (every combination of whole groups)
 _WHOLE_GROUPS = {f: f for f in (a | b | c | d for a in (0, FIELDS_ACCEL) for b in (0, FIELDS_GYRO)
                                 for c in (0, FIELDS_MAG) for d in (0, FIELDS_BARO)) if f}
@@ -699,6 +763,19 @@ class Codec:
         mav.seq = (seq + 1) & 0xFF
         body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _STATE_ID3 + payload
         return _MAGIC2 + body + _CRC_S.pack(crc16(body + _STATE_EXTRA, 0xFFFF))
+
+    def encode_gps(self, g: GpsSample) -> bytes:
+        """``pack(gps_to_msg(g))``, byte for byte."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(gps_to_msg(g))
+        f = gps_fields(g)
+        payload = _GPS_S.pack(f[0], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], f[11], f[1],
+                              f[12], f[13], f[14]).rstrip(b"\0") or b"\0"
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _GPS_ID3 + payload
+        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _GPS_EXTRA, 0xFFFF))
 
     def feed(self, data: bytes, datagram: bool = False) -> list:
         """Parse bytes; ``datagram`` drops a trailing partial packet (one UDP datagram each)."""
@@ -905,7 +982,7 @@ class FcUdpLink(_UdpMixin, HilLink):
     accepts datagrams only from that address."""
 
     side = "fc"
-    FAST_RX = (MSG_HIL_SENSOR, MSG_HIL_STATE_QUATERNION)
+    FAST_RX = (MSG_HIL_SENSOR, MSG_HIL_STATE_QUATERNION, MSG_HIL_GPS)
 
     def __init__(self, endpoint: Endpoint, sysid: int = FC_SYSID, compid: int = FC_COMPID):
         super().__init__(endpoint, sysid, compid)
@@ -1125,7 +1202,7 @@ class FcTcpLink(_TcpStream):
     the same) until it answers, and again after the connection drops."""
 
     side = "fc"
-    FAST_RX = (MSG_HIL_SENSOR, MSG_HIL_STATE_QUATERNION)
+    FAST_RX = (MSG_HIL_SENSOR, MSG_HIL_STATE_QUATERNION, MSG_HIL_GPS)
 
     def __init__(self, endpoint: Endpoint, sysid: int = FC_SYSID, compid: int = FC_COMPID,
                  retry_s: float = 0.5):
