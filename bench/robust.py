@@ -291,13 +291,9 @@ def _fs_case(name, fs_name, setup, params=None, events=(), run_s=40.0, bound=Non
 
 
 def failsafes() -> list[dict]:
-    # LAND at MPC_LAND_SPEED from 1 m, COM_DISARM_LAND, land detector. The detector needs the
-    # thrust below LNDMC_LOW_T_THR (0.5) of hover for LNDMC_TRIG_TIME (0.5 s); after touchdown the
-    # LAND reference keeps going down at v = 0.4 m/s, and the altitude ASMC's thrust gets there once
-    # K S + lam de >= g/2 - eta, i.e. e >= (g/2 - eta - (K + lam) v) / (K lam) = 0.37 m with
-    # K 5, lam 1.2: about 0.93 s, plus the reference generator's and the U1 filter's lag: 1.4 -
-    # 1.6 s measured. Allowed: 2 s (it was 1.0 s with K 8, lam 2, when low thrust came at once).
-    land_from_1m = 1.0 / 0.4 + 2.0 + 2.0
+    # LAND at MPC_LAND_SPEED from 1 m, COM_DISARM_LAND, land detector (LNDMC_TRIG_TIME 0.5 s after
+    # the descent stopped with the thrust below hover: about 0.6 s measured; 1 s allowed)
+    land_from_1m = 1.0 / 0.4 + 2.0 + 1.0
     blind = BlindLanding(1.0, 0.0, 0.4).duration_s
 
     def dll(act):

@@ -35,8 +35,9 @@ PARAMS: list[ParamDef] = [
              "Land detector: collective thrust below this fraction of the hover thrust (of the "
              "controller's mass estimate), while the setpoint pushes down, counts as ground contact"),
     ParamDef("LNDMC_TRIG_TIME", 0.5, 0.1, 10.0, "s",
-             "Land detector: how long ground contact (setpoint pushing down and either no vertical "
-             "motion or thrust below LNDMC_LOW_T_THR) must last before 'landed'"),
+             "Land detector: how long ground contact (setpoint pushing down and thrust below "
+             "LNDMC_LOW_T_THR, or LAND's descent stopped with thrust below 0.8 of hover) must last "
+             "before 'landed'"),
     # --- arming / disarming ----------------------------------------------------------------------
     ParamDef("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s",
              "Auto-disarm this long after landing (-1 or 0: never)"),

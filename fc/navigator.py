@@ -24,6 +24,7 @@ CLIMB_LEAD_M = 1.0
 DESCENT_LEAD_M = 0.5
 # ground contact: setpoint at least this far below the vehicle (NED z_sp - z), m
 CONTACT_ERR_M = 0.3
+CONTACT_T_THR = 0.8  # LAND, the descent stopped: thrust below this fraction of hover = ground contact
 YAW_TIMEOUT_S = 5.0
 
 
@@ -59,6 +60,7 @@ class Navigator:
         self.behaviour = IDLE
         self.reached = False  # the current behaviour's target is reached (take-off, go-to, hold)
         self.ground_time = 0.0  # s the ground-contact conditions have held (land detector)
+        self._descent_seen = False  # LAND: the descent has been under way (|vz| above LNDMC_Z_VEL_MAX)
         self.offboard = OffboardTarget()
         # target / ramp state
         self._x = self._y = self._z = self._yaw = NAN
@@ -105,6 +107,7 @@ class Navigator:
         self._zr = est.z
         self.reached = False
         self.ground_time = 0.0
+        self._descent_seen = False
 
     def goto(self, est: StateEstimate, x: float, y: float, z: float, speed_xy: float = NAN,
              yaw: float = NAN, acc_rad: float = NAN, start: tuple | None = None) -> None:
@@ -255,7 +258,20 @@ class Navigator:
             pushing_down = math.isfinite(sp.vz) and sp.vz > 0.1
         slow_xy = math.hypot(est.vx, est.vy) < self.store.get("LNDMC_XY_VEL_MAX")
         low_thrust = thrust_ratio < self.store.get("LNDMC_LOW_T_THR") and slow_xy  # False for NaN
-        descending = pushing_down or self.behaviour == LAND  # LAND always commands a descent
+        landing = self.behaviour == LAND
+        descending = pushing_down or landing  # LAND always commands a descent
+        if landing and not low_thrust:
+            # PX4's "hit ground": a LAND descent that was under way has stopped, while the thrust
+            # is below what hovering needs: something carries the weight. (A vehicle starting
+            # its descent has not been under way yet; one stopped in the air by its own thrust
+            # is at hover thrust.) Thrust below CONTACT_T_THR of hover for LNDMC_TRIG_TIME at
+            # |vz| < LNDMC_Z_VEL_MAX cannot happen in free air: the vehicle would accelerate down
+            # at 2 m/s^2 and be past that speed within 0.25 s.
+            zv = self.store.get("LNDMC_Z_VEL_MAX")
+            if est.vz > zv:
+                self._descent_seen = True
+            low_thrust = (self._descent_seen and -zv < est.vz < zv and thrust_ratio < CONTACT_T_THR
+                          and slow_xy)
         if descending and low_thrust:
             self.ground_time += dt
         else:

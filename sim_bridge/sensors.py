@@ -31,6 +31,8 @@ from fc.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsS
 
 NOISE_BLOCK = 4096  # normals drawn per refill
 MAG_NED_GAUSS = (0.21, 0.0, 0.42)  # fixed Earth field N, E, D, gauss (mid-latitude, no declination)
+ACCEL_RANGE = 16.0 * 9.80665  # m/s^2: the IMU saturates at +-16 g (PX4's usual accelerometer range)
+GYRO_RANGE = math.radians(2000.0)  # rad/s: +-2000 deg/s
 EARTH_RADIUS_M = 6378137.0  # WGS84 equatorial radius
 # ISA troposphere
 ISA_P0_HPA = 1013.25
@@ -153,6 +155,21 @@ class SensorSuite:
             i = self._normals(3)
             b = self._buf
             gx += s * b[i]; gy += s * b[i + 1]; gz += s * b[i + 2]  # noqa: E702
+        # the sensor's range: a touchdown's one-step deceleration (the plant stops the vertical
+        # speed within a step) reads as a clipped 16 g, as a real IMU would report it
+        ar, gr = ACCEL_RANGE, GYRO_RANGE
+        if not -ar <= fx <= ar:
+            fx = ar if fx > ar else (-ar if fx < -ar else fx)
+        if not -ar <= fy <= ar:
+            fy = ar if fy > ar else (-ar if fy < -ar else fy)
+        if not -ar <= fz <= ar:
+            fz = ar if fz > ar else (-ar if fz < -ar else fz)
+        if not -gr <= gx <= gr:
+            gx = gr if gx > gr else (-gr if gx < -gr else gx)
+        if not -gr <= gy <= gr:
+            gy = gr if gy > gr else (-gr if gy < -gr else gy)
+        if not -gr <= gz <= gr:
+            gz = gr if gz > gr else (-gr if gz < -gr else gz)
         out.time_us = time_us
         out.ax, out.ay, out.az = fx, fy, fz
         out.gx, out.gy, out.gz = gx, gy, gz

@@ -283,10 +283,27 @@ def test_realtime_sensor_stream_lost_blind_landing():
     assert_landed_safely(r, t0)
 
 
+def _land_and_time_touchdown(r: Rig, max_s: float = 30.0) -> tuple[float, float, float]:
+    """LAND; returns (true touchdown time, 'Landing detected' time, true altitude then)."""
+    c = r.c
+    assert c.land()[0] == 0
+    t_touch = t_det = alt_det = math.nan
+    end = r.t + max_s
+    while c.in_air and r.t < end:
+        r.step()
+        if r.alt < 0.005 and t_touch != t_touch:
+            t_touch = r.t
+    if not c.in_air:
+        t_det, alt_det = r.t, r.alt
+    return t_touch, t_det, alt_det
+
+
 def test_landing_with_an_unknown_payload_is_detected_and_disarms():
-    """0.15 kg of payload the fc was not told about: the mass is learnt in flight, and after LAND
-    the land detector (low thrust against the hover thrust of the controller's mass estimate, as
-    PX4 compares with its hover-thrust estimate) still declares the landing and disarms."""
+    """0.15 kg of payload the fc was not told about: the mass is learnt in flight; after LAND the
+    land detector declares the landing within 1 s of the true touchdown and the vehicle disarms.
+    (The touchdown's one-step stop reads 21 g here; the simulated IMU now saturates at 16 g as a
+    real one does, where before the estimator rejected the sample as implausible and the
+    estimated altitude went on descending 0.37 m into the ground for 1.3 s.)"""
     from dataclasses import replace
 
     from sim_bridge.scenario import load_scenario
@@ -297,7 +314,18 @@ def test_landing_with_an_unknown_payload_is_detected_and_disarms():
     assert r.world.mass > 1.25 * r.store.get("ASMC_M0")
     r.take_off(1.5, 8.0)
     assert r.core.mass_hat == pytest.approx(r.world.mass, rel=0.03)
-    c = r.c
-    assert c.land()[0] == 0
-    assert r.run(20.0, lambda: not c.armed), r.texts()[-4:]
-    assert r.alt < 0.05 and "Landing detected" in r.texts() and "Disarmed: landed" in r.texts()
+    rejected = r.core.estimator.rejected
+    t_touch, t_det, alt = _land_and_time_touchdown(r)
+    assert 0.0 < t_det - t_touch < 1.0 and alt < 0.005, (t_touch, t_det, r.texts()[-4:])
+    assert r.core.estimator.rejected == rejected  # the touchdown sample was used, not rejected
+    assert r.run(5.0, lambda: not r.c.armed) and "Disarmed: landed" in r.texts()
+
+
+@pytest.mark.parametrize("alt", [1.0, 3.0])
+def test_land_detector_never_fires_in_the_air(alt):
+    """The descent stopped with the thrust below hover counts as ground contact only after the
+    descent was under way (at the start of LAND the vehicle is still and below hover thrust too):
+    'Landing detected' comes with the true altitude on the ground, within 1 s of the touchdown."""
+    r = flying(alt=alt)
+    t_touch, t_det, alt_det = _land_and_time_touchdown(r)
+    assert alt_det < 0.005 and 0.0 < t_det - t_touch < 1.0, (alt_det, t_touch, t_det)

@@ -130,3 +130,20 @@ def test_gps_noise():
     assert north.std() == pytest.approx(0.3, rel=0.06)
     assert vd.std() == pytest.approx(0.1, rel=0.06)
     assert fixes[0].eph_m == pytest.approx(0.3)
+
+
+def test_imu_saturates_at_its_range():
+    """+-16 g and +-2000 deg/s, as a real IMU reports a touchdown's one-step stop (the plant zeroes
+    the vertical speed within a step: 0.4 m/s in 2 ms is 20 g): clipped, never beyond."""
+    from sim_bridge.sensors import ACCEL_RANGE, GYRO_RANGE
+
+    assert ACCEL_RANGE == pytest.approx(16 * 9.80665) and GYRO_RANGE == pytest.approx(math.radians(2000))
+    pl = Plant(Vehicle())
+    pl.accel_ned = [300.0, -300.0, -250.0]  # NED, m/s^2 (up 25 g: specific force -z beyond range)
+    pl.p, pl.q, pl.r = 50.0, -50.0, 1.0
+    s = SensorSuite().sample(pl, 0, SensorSample())
+    assert (s.ax, s.ay, s.az) == (ACCEL_RANGE, -ACCEL_RANGE, -ACCEL_RANGE)
+    assert (s.gx, s.gy, s.gz) == (GYRO_RANGE, -GYRO_RANGE, 1.0)
+    pl.accel_ned = [1.0, 2.0, 3.0]  # within range: untouched
+    s = SensorSuite().sample(pl, 0, SensorSample())
+    assert (s.ax, s.ay, s.az) == pytest.approx((1.0, 2.0, 3.0 - G))
