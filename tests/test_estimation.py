@@ -315,12 +315,20 @@ def test_noisy_trajectory_with_biases():
 
 
 def test_noise_high_altitude_stays_bounded():
-    est, _ = make()
-    mx, rms = fly(Truth(noise=True, seed=5, baro_n=0.2, acc_n=0.2, gyro_n=0.02, mag_n=0.02, gps_p=1.2,
-                        gps_v=0.4), est)
-    assert rms["z"] < 0.05 and mx["z"] < 0.15
-    assert rms["vz"] < 0.05
-    assert max(rms["roll"], rms["pitch"]) < 1.0 * DEG
+    """4x noise, over several seeds: one seed's figure is mostly its draw of the ground means (the
+    accel bias and baro zero from 2.8 s of still samples: about 5 mm/s^2 -> ~5 cm in flight with
+    the noise-limited observer gains, and 1.7 cm of baro zero). With the accel bias from the 0.2 s alignment
+    window only, seeds 4 and 6 gave 14 and 16 cm rms (27 and 46 cm max)."""
+    zr = []
+    for seed in range(1, 7):
+        est, _ = make()
+        mx, rms = fly(Truth(noise=True, seed=seed, baro_n=0.2, acc_n=0.2, gyro_n=0.02, mag_n=0.02, gps_p=1.2,
+                            gps_v=0.4), est)
+        assert rms["z"] < 0.07 and mx["z"] < 0.15, (seed, rms["z"], mx["z"])
+        assert rms["vz"] < 0.05
+        assert max(rms["roll"], rms["pitch"]) < 1.0 * DEG
+        zr.append(rms["z"])
+    assert sum(zr) / len(zr) < 0.05, zr
 
 
 def _still(roll=0.0, pitch=0.0, yaw=0.0, baro=ALT0):
@@ -719,3 +727,17 @@ def test_altitude_observer_recovers_from_a_lost_velocity():
     assert est.z_recoveries >= 1
     assert worst_late < 0.05, worst_late
     assert not est.z_fast, "the noise gains must come back once the estimate has recovered"
+
+
+def test_accel_bias_refined_while_still():
+    """The vertical accel bias is the mean over the whole still time on the ground, not only the
+    0.2 s alignment window: 100 samples of 0.05 m/s^2 noise leave 5 mm/s^2 (rms over seeds; ~1.5 cm
+    of altitude error for many seconds in flight), 3 s of still samples about 1.3 mm/s^2."""
+    errs = []
+    for seed in range(1, 9):
+        est, _ = make()
+        for t, s, gps, w, _ in Truth(T=3.0, seed=seed, profile=_still(), t_ground=1e9).run():
+            est.update(s, DT, w, 0.486)
+        errs.append(est.accel_bias_z - (-0.05))  # truth: +0.05 m/s^2 FRD z = -0.05 up
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    assert rms < 2.5e-3, errs

@@ -22,7 +22,7 @@ What runs every HIL_SENSOR sample (``Estimator.update``, plain floats, no alloca
    Initial alignment: the first ``EST_INIT_T`` seconds of samples are averaged; roll/pitch from
    the mean specific force, yaw from the tilt-compensated mean field, gyro bias = mean gyro and
    vertical accel bias = |mean f| - g if the vehicle was still. While it stays still (at most
-   5 s) the gyro-bias and baro-zero means keep growing (:meth:`Estimator._still_check`).
+   5 s) the gyro-bias, accel-bias and baro-zero means keep growing (:meth:`Estimator._still_check`).
 
 2. **Super-twisting observers** (eq. 21-22, :mod:`fc.estimation.sto`):
      * altitude (z up) -- measurement: baro ``pressure_alt`` minus its mean on the ground (the
@@ -275,7 +275,7 @@ class Estimator:
         self._refining = False
         self._a_still = 0.0
         self._wf = [0.0, 0.0, 0.0]
-        self._chunk = [0.0] * 10
+        self._chunk = [0.0] * 14
         self._pending = None
         self._chunk_end = 0.0
         self._zb = 0.0
@@ -421,7 +421,7 @@ class Estimator:
         self._refining = self._bias_init  # keep refining bias and baro zero while still (_still_check)
         self._a_still = 0.0
         self._wf = [0.0, 0.0, 0.0]
-        self._chunk = [0.0] * 10  # sums: gyro xyz, n gyro, baro, n baro, mag xyz, n mag
+        self._chunk = [0.0] * 14  # sums: gyro xyz, n gyro, baro, n baro, mag xyz, n mag, accel xyz, n accel
         self._pending = None
         self._chunk_end = self._t + STILL_CHUNK_S
         self.sto_z.reset(0.0, 0.0)
@@ -640,7 +640,7 @@ class Estimator:
         est.alt_obs_err_m = z.e
 
         if self._refining:
-            self._still_check(a_up, wx, wy, wz, t, dt, gyro_ok)
+            self._still_check(a_up, wx, wy, wz, t, dt, gyro_ok, acc_ok)
 
         # ---- angle super-twisting observers, eq. (4)-(6) from the previous torques -------------
         sr, sp, sy = self.sto_roll, self.sto_pitch, self.sto_yaw
@@ -680,16 +680,19 @@ class Estimator:
         return est
 
     def _still_check(self, a_up: float, wx: float, wy: float, wz: float, t: float, dt: float,
-                     gyro_ok: bool) -> None:
+                     gyro_ok: bool, acc_ok: bool = False) -> None:
         """Still on the ground after a still alignment: keep averaging the gyro (bias = mean rate;
         0.2 s of 0.02 rad/s noise leave 2 mrad/s, i.e. 0.6 deg of tilt and 1.2 deg of heading error
-        through the correction gains) and the baro (zero = mean altitude; 0.2 s of 5 cm noise leave
-        1.6 cm). Samples go into STILL_CHUNK_S chunks; a chunk is committed only once the chunk
-        after it was still too, so the first moments of a take-off (the test below needs some
-        tens of ms to see them) never enter the means. Stops at the first sign of motion --
-        low-passed bias-free rotation rate or vertical acceleration -- or BARO_ZERO_MAX_S after
-        alignment. The observer is shifted with the baro zero, so the altitude estimate moves
-        by the (mm-sized) correction once, without a transient."""
+        through the correction gains), the baro (zero = mean altitude; 0.2 s of 5 cm noise leave
+        1.6 cm) and the specific force (vertical accel bias = |mean f| - g, as at alignment: 0.2 s
+        of 0.05 m/s^2 noise leave 5 mm/s^2, which the observer turns into about 1.5 cm of altitude
+        error that the bias learning needs some 10 s to remove). Samples go into STILL_CHUNK_S
+        chunks; a chunk is committed only once the chunk after it was still too, so the first
+        moments of a take-off (the test below needs some tens of ms to see them) never enter the
+        means. Stops at the first sign of motion -- low-passed bias-free rotation rate or vertical
+        acceleration -- or BARO_ZERO_MAX_S after alignment. The observer is shifted with the baro
+        zero, so the altitude estimate moves by the (mm-sized) correction once, without a
+        transient; the accel bias moves by a few mm/s^2 at each commit, which the observer absorbs."""
         k = dt / (STILL_TAU_S + dt)
         a = self._a_still = self._a_still + (a_up - self._a_still) * k
         fx = self._wf[0] = self._wf[0] + (wx - self._wf[0]) * k
@@ -702,6 +705,8 @@ class Estimator:
         c = self._chunk
         if gyro_ok:
             c[0] += self._gx; c[1] += self._gy; c[2] += self._gz; c[3] += 1.0  # noqa: E702
+        if acc_ok:
+            c[10] += self._ax; c[11] += self._ay; c[12] += self._az; c[13] += 1.0  # noqa: E702
         if t < self._chunk_end:
             return
         # commit the pending chunk (still, and followed by a still one), then rotate
@@ -726,8 +731,15 @@ class Estimator:
                 m[0] += pc[6]; m[1] += pc[7]; m[2] += pc[8]  # noqa: E702
                 self._n_mag += int(pc[9])
                 self._snap_yaw(m[0], m[1], m[2])  # heading from the mean field (scale irrelevant)
+            if pc[13] > 0.0 and self._zb_k > 0.0:  # vertical accel bias = |mean f| - g, as at alignment
+                a = self._sa
+                a[0] += pc[10]; a[1] += pc[11]; a[2] += pc[12]  # noqa: E702
+                n = self._n_acc = self._n_acc + int(pc[13])
+                ax, ay, az = a[0] / n, a[1] / n, a[2] / n
+                zb = _sqrt(ax * ax + ay * ay + az * az) - G
+                self._zb = ZBIAS_MAX if zb > ZBIAS_MAX else (-ZBIAS_MAX if zb < -ZBIAS_MAX else zb)
         self._pending = c
-        self._chunk = [0.0] * 10
+        self._chunk = [0.0] * 14
         self._chunk_end = t + STILL_CHUNK_S
 
     def _snap_yaw(self, mx: float, my: float, mz: float) -> None:
