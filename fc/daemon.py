@@ -317,8 +317,7 @@ class Daemon:
     def _on_hil(self, limit: int = 0) -> int:
         """Handle what the HIL socket has (at most ``limit`` datagrams, 0 = all); the number of
         messages."""
-        link = self.link
-        msgs = link.recv1() if limit == 1 and link.transport_udp else link.recv(limit)
+        msgs = self.link.recv1() if limit == 1 else self.link.recv(limit)
         for t_rx, m in msgs:
             if m.__class__ is _FastSensor:  # the step's sample, from the codec's fast path
                 try:

@@ -268,7 +268,7 @@ class Bridge:
             except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
                 ev = ()
             if len(ev) == 1 and ev[0][0] == fd:
-                for _t, m in (link.recv1() if link.transport_udp else link.recv(1)):
+                for _t, m in link.recv1():
                     if m.__class__ is _FastAct and m.time_usec == want_us:
                         return hil.msg_to_cmd(m, cmd)
                     self._not_the_reply(m, want_us)

@@ -158,18 +158,12 @@ class SensorSuite:
         # the sensor's range: a touchdown's one-step deceleration (the plant stops the vertical
         # speed within a step) reads as a clipped 16 g, as a real IMU would report it
         ar, gr = ACCEL_RANGE, GYRO_RANGE
-        if not -ar <= fx <= ar:
-            fx = ar if fx > ar else (-ar if fx < -ar else fx)
-        if not -ar <= fy <= ar:
-            fy = ar if fy > ar else (-ar if fy < -ar else fy)
-        if not -ar <= fz <= ar:
-            fz = ar if fz > ar else (-ar if fz < -ar else fz)
-        if not -gr <= gx <= gr:
-            gx = gr if gx > gr else (-gr if gx < -gr else gx)
-        if not -gr <= gy <= gr:
-            gy = gr if gy > gr else (-gr if gy < -gr else gy)
-        if not -gr <= gz <= gr:
-            gz = gr if gz > gr else (-gr if gz < -gr else gz)
+        fx = ar if fx > ar else (-ar if fx < -ar else fx)
+        fy = ar if fy > ar else (-ar if fy < -ar else fy)
+        fz = ar if fz > ar else (-ar if fz < -ar else fz)
+        gx = gr if gx > gr else (-gr if gx < -gr else gx)
+        gy = gr if gy > gr else (-gr if gy < -gr else gy)
+        gz = gr if gz > gr else (-gr if gz < -gr else gz)
         out.time_us = time_us
         out.ax, out.ay, out.az = fx, fy, fz
         out.gx, out.gy, out.gz = gx, gy, gz

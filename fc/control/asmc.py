@@ -188,14 +188,7 @@ class AsmcController(Tunable):
         w.tx = att.tx
         w.ty = att.ty
         w.tz = att.tz
-        # _publish(), written out (every step)
-        self.s_z = alt.s
-        self.s_roll = att.s_roll
-        self.s_pitch = att.s_pitch
-        self.s_yaw = att.s_yaw
-        self.roll_d = att.roll_d
-        self.pitch_d = att.pitch_d
-        self.yaw_d = att.yaw_d
+        self._publish()
         return w
 
 

@@ -478,11 +478,7 @@ class GcsServer:
             self._next_slow_us = 0
         self._last_tick_us = now_us
         self.now_us = now_us
-        c = self.commander
-        if (c.changed or c.events or c.reached or self._param_broadcast
-                or c.home_version != self._home_sent_version or c.mission.version != self._mission_sent[0]
-                or c.mission.current != self._mission_sent[1]):
-            self._flush(now_us)
+        self._flush(now_us)
         nxt = self._next_stream_us
         if nxt is None or now_us >= nxt:  # O(1) per call while no stream is due
             if nxt is None:  # the intervals changed (or first tick): rebuild each link's schedule
@@ -512,8 +508,14 @@ class GcsServer:
 
     def _flush(self, now_us: int) -> None:
         """Things that go out at once: heartbeat after a state change, STATUSTEXT, reached items,
-        HOME_POSITION and MISSION_CURRENT on change, parameter changes."""
+        HOME_POSITION and MISSION_CURRENT on change, parameter changes. Every tick calls it: while
+        nothing is pending it is one test."""
         c = self.commander
+        mis = c.mission
+        if not (c.changed or c.events or c.reached or self._param_broadcast
+                or c.home_version != self._home_sent_version or mis.version != self._mission_sent[0]
+                or mis.current != self._mission_sent[1]):
+            return
         if c.changed:
             c.changed = False
             for link in self.links:

@@ -462,20 +462,6 @@ class FastSensor(NamedTuple):
     src_system: int
     src_component: int
 
-    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
-        return MSG_HIL_SENSOR
-
-    def get_type(self) -> str:
-        return "HIL_SENSOR"
-
-    def get_srcSystem(self) -> int:  # noqa: N802
-        return self.src_system
-
-    def get_srcComponent(self) -> int:  # noqa: N802
-        return self.src_component
-
-    def get_seq(self) -> int:
-        return self.seq
 
 
 class FastActuatorControls(NamedTuple):
@@ -489,20 +475,6 @@ class FastActuatorControls(NamedTuple):
     src_system: int
     src_component: int
 
-    def get_msgId(self) -> int:  # noqa: N802
-        return MSG_HIL_ACTUATOR_CONTROLS
-
-    def get_type(self) -> str:
-        return "HIL_ACTUATOR_CONTROLS"
-
-    def get_srcSystem(self) -> int:  # noqa: N802
-        return self.src_system
-
-    def get_srcComponent(self) -> int:  # noqa: N802
-        return self.src_component
-
-    def get_seq(self) -> int:
-        return self.seq
 
 
 class FastTruth(NamedTuple):
@@ -529,20 +501,6 @@ class FastTruth(NamedTuple):
     src_system: int
     src_component: int
 
-    def get_msgId(self) -> int:  # noqa: N802
-        return MSG_HIL_STATE_QUATERNION
-
-    def get_type(self) -> str:
-        return "HIL_STATE_QUATERNION"
-
-    def get_srcSystem(self) -> int:  # noqa: N802
-        return self.src_system
-
-    def get_srcComponent(self) -> int:  # noqa: N802
-        return self.src_component
-
-    def get_seq(self) -> int:
-        return self.seq
 
 
 class FastGps(NamedTuple):
@@ -567,102 +525,85 @@ class FastGps(NamedTuple):
     src_system: int
     src_component: int
 
-    def get_msgId(self) -> int:  # noqa: N802
-        return MSG_HIL_GPS
 
-    def get_type(self) -> str:
-        return "HIL_GPS"
 
-    def get_srcSystem(self) -> int:  # noqa: N802
-        return self.src_system
+def _duck(cls, msg_id: int, name: str) -> None:
+    """The parts of a pymavlink message the hosts use, for a fast-path tuple class."""
+    cls.get_msgId = lambda self: msg_id
+    cls.get_type = lambda self: name
+    cls.get_srcSystem = lambda self: self.src_system
+    cls.get_srcComponent = lambda self: self.src_component
+    cls.get_seq = lambda self: self.seq
 
-    def get_srcComponent(self) -> int:  # noqa: N802
-        return self.src_component
 
-    def get_seq(self) -> int:
-        return self.seq
-
+for _cls, _mid, _name in ((FastSensor, MSG_HIL_SENSOR, "HIL_SENSOR"),
+                          (FastActuatorControls, MSG_HIL_ACTUATOR_CONTROLS, "HIL_ACTUATOR_CONTROLS"),
+                          (FastTruth, MSG_HIL_STATE_QUATERNION, "HIL_STATE_QUATERNION"),
+                          (FastGps, MSG_HIL_GPS, "HIL_GPS")):
+    _duck(_cls, _mid, _name)
 
 # A frame qualifies for the fast path when it is exactly one unsigned MAVLink 2 frame (magic 0xFD,
 # incompat and compat flags 0) of that id, no longer than the message's full payload, with a valid
 # CRC; the payload is then zero-padded back to its full size (MAVLink 2 trims trailing zeros), as
-# pymavlink's decode does. The check is written out in each decoder (one call less per message).
+# pymavlink's decode does.
 _SENSOR_EXTRA = bytes((_SENSOR_CLS.crc_extra,))
 _ACT_EXTRA = bytes((_ACT_CLS.crc_extra,))
 _STATE_EXTRA = bytes((_STATE_CLS.crc_extra,))
 _GPS_EXTRA = bytes((_GPS_CLS.crc_extra,))
-_SENSOR_MAX = _SENSOR_S.size + 12  # frame length with the full payload
-_ACT_MAX = _ACT_S.size + 12
-_STATE_MAX = _STATE_S.size + 12
-_GPS_MAX = _GPS_S.size + 12
 _ZEROS = bytes(128)
 _tuple_new = tuple.__new__
 
 
-def fast_decode_sensor(data: bytes) -> FastSensor | None:
-    """``data`` exactly one valid HIL_SENSOR frame -> its fields (as pymavlink decodes them), else None."""
-    n = len(data)
-    if n < 12 or n > _SENSOR_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
-            or data[7] != MSG_HIL_SENSOR or data[8] or data[9]:
-        return None
-    end = n - 2
-    if crc16(data[1:end] + _SENSOR_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
-        return None
-    p = data[10:end] if n == _SENSOR_MAX else data[10:end] + _ZEROS[:_SENSOR_MAX - n]
-    return _tuple_new(FastSensor, _SENSOR_S.unpack(p) + (data[4], data[5], data[6]))
+def _fast_decoder(cls, msg_id: int, layout: struct.Struct, extra: bytes, fields=None):
+    """``decode(data) -> cls | None`` for one message id. ``fields`` maps the unpacked wire-order
+    values to ``cls``'s field order (None: the same order)."""
+    full = layout.size + 12  # frame length with the full payload
+    unpack = layout.unpack
+
+    def decode(data: bytes):
+        n = len(data)
+        if n < 12 or n > full or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
+                or data[7] != msg_id or data[8] or data[9]:
+            return None
+        end = n - 2
+        if crc16(data[1:end] + extra, 0xFFFF) != data[end] | data[end + 1] << 8:
+            return None
+        t = unpack(data[10:end] if n == full else data[10:end] + _ZEROS[:full - n])
+        return _tuple_new(cls, (t if fields is None else fields(t)) + (data[4], data[5], data[6]))
+
+    decode.__doc__ = f"``data`` exactly one valid {cls.__name__} frame -> its fields (as pymavlink decodes them), else None."
+    return decode
 
 
-def fast_decode_actuator(data: bytes) -> FastActuatorControls | None:
-    """``data`` exactly one valid HIL_ACTUATOR_CONTROLS frame -> its fields, else None."""
-    n = len(data)
-    if n < 12 or n > _ACT_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
-            or data[7] != MSG_HIL_ACTUATOR_CONTROLS or data[8] or data[9]:
-        return None
-    end = n - 2
-    if crc16(data[1:end] + _ACT_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
-        return None
-    t = _ACT_S.unpack(data[10:end] if n == _ACT_MAX else data[10:end] + _ZEROS[:_ACT_MAX - n])
-    return _tuple_new(FastActuatorControls, (t[0], t[2:18], t[18], t[1], data[4], data[5], data[6]))
-
-
-def fast_decode_truth(data: bytes) -> FastTruth | None:
-    """``data`` exactly one valid HIL_STATE_QUATERNION frame -> its fields, else None."""
-    n = len(data)
-    if n < 12 or n > _STATE_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
-            or data[7] != MSG_HIL_STATE_QUATERNION or data[8] or data[9]:
-        return None
-    end = n - 2
-    if crc16(data[1:end] + _STATE_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
-        return None
-    t = _STATE_S.unpack(data[10:end] if n == _STATE_MAX else data[10:end] + _ZEROS[:_STATE_MAX - n])
-    return _tuple_new(FastTruth, (t[0], t[1:5]) + t[5:] + (data[4], data[5], data[6]))
-
-
-def fast_decode_gps(data: bytes) -> FastGps | None:
-    """``data`` exactly one valid HIL_GPS frame -> its fields, else None."""
-    n = len(data)
-    if n < 12 or n > _GPS_MAX or data[0] != 0xFD or data[1] + 12 != n or data[2] or data[3] \
-            or data[7] != MSG_HIL_GPS or data[8] or data[9]:
-        return None
-    end = n - 2
-    if crc16(data[1:end] + _GPS_EXTRA, 0xFFFF) != data[end] | data[end + 1] << 8:
-        return None
-    w = _GPS_S.unpack(data[10:end] if n == _GPS_MAX else data[10:end] + _ZEROS[:_GPS_MAX - n])
-    # wire order (time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, sats, id, yaw)
-    return _tuple_new(FastGps, (w[0], w[11]) + w[1:11] + w[12:] + (data[4], data[5], data[6]))
-
+fast_decode_sensor = _fast_decoder(FastSensor, MSG_HIL_SENSOR, _SENSOR_S, _SENSOR_EXTRA)
+fast_decode_actuator = _fast_decoder(FastActuatorControls, MSG_HIL_ACTUATOR_CONTROLS, _ACT_S, _ACT_EXTRA,
+                                     lambda t: (t[0], t[2:18], t[18], t[1]))
+fast_decode_truth = _fast_decoder(FastTruth, MSG_HIL_STATE_QUATERNION, _STATE_S, _STATE_EXTRA,
+                                  lambda t: (t[0], t[1:5]) + t[5:])
+# HIL_GPS wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type, sats, id, yaw
+fast_decode_gps = _fast_decoder(FastGps, MSG_HIL_GPS, _GPS_S, _GPS_EXTRA,
+                                lambda w: (w[0], w[11]) + w[1:11] + w[12:])
 
 _FAST_DECODERS = {MSG_HIL_SENSOR: fast_decode_sensor, MSG_HIL_ACTUATOR_CONTROLS: fast_decode_actuator,
                   MSG_HIL_STATE_QUATERNION: fast_decode_truth, MSG_HIL_GPS: fast_decode_gps}
-_SENSOR_ID3 = bytes((MSG_HIL_SENSOR & 0xFF, (MSG_HIL_SENSOR >> 8) & 0xFF, MSG_HIL_SENSOR >> 16))
-_ACT_ID3 = bytes((MSG_HIL_ACTUATOR_CONTROLS & 0xFF, (MSG_HIL_ACTUATOR_CONTROLS >> 8) & 0xFF,
-                  MSG_HIL_ACTUATOR_CONTROLS >> 16))
-_STATE_ID3 = bytes((MSG_HIL_STATE_QUATERNION & 0xFF, (MSG_HIL_STATE_QUATERNION >> 8) & 0xFF,
-                    MSG_HIL_STATE_QUATERNION >> 16))
-_GPS_ID3 = bytes((MSG_HIL_GPS & 0xFF, (MSG_HIL_GPS >> 8) & 0xFF, MSG_HIL_GPS >> 16))
+def _id3(msg_id: int) -> bytes:
+    return bytes((msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16))
+
+
+_SENSOR_ID3, _ACT_ID3, _STATE_ID3, _GPS_ID3 = (_id3(i) for i in (MSG_HIL_SENSOR, MSG_HIL_ACTUATOR_CONTROLS,
+                                                                 MSG_HIL_STATE_QUATERNION, MSG_HIL_GPS))
 # whole_groups() of the fields_updated values a simulator sends (every combination of whole groups)
 _WHOLE_GROUPS = {f: f for f in (a | b | c | d for a in (0, FIELDS_ACCEL) for b in (0, FIELDS_GYRO)
                                 for c in (0, FIELDS_MAG) for d in (0, FIELDS_BARO)) if f}
+
+
+def _frame(mav, id3: bytes, extra: bytes, payload: bytes) -> bytes:
+    """MAVLink 2 framing as pymavlink's MAVLink_message._pack (unsigned): header with ``mav``'s
+    sequence number (advanced), sysid and compid, CRC over header[1:] + payload + crc_extra."""
+    seq = mav.seq
+    mav.seq = (seq + 1) & 0xFF
+    body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + id3 + payload
+    return _MAGIC2 + body + _CRC_S.pack(crc16(body + extra, 0xFFFF))
 
 
 class Codec:
@@ -706,9 +647,7 @@ class Codec:
         return buf
 
     # -- fast encoders (byte-identical to pack(); pymavlink does it when signing) ----------------
-    # MAVLink 2 framing as pymavlink's MAVLink_message._pack: trailing zero payload bytes trimmed
-    # (at least one kept), header with this codec's sequence number, sysid and compid, CRC over
-    # header[1:] + payload + crc_extra.
+    # The payload with its trailing zero bytes trimmed (at least one kept), framed by _frame.
     def encode_sensor(self, s: SensorSample) -> bytes:
         """``pack(sensor_to_msg(s))``, byte for byte."""
         mav = self.mav
@@ -722,10 +661,7 @@ class Codec:
         payload = _SENSOR_S.pack(int(s.time_us), s.ax, s.ay, s.az, s.gx, s.gy, s.gz, s.mx, s.my, s.mz,
                                  s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_c, fu, 0)
         payload = payload.rstrip(b"\0") or b"\0"  # the id byte is 0: always something to trim
-        seq = mav.seq
-        mav.seq = (seq + 1) & 0xFF
-        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _SENSOR_ID3 + payload
-        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _SENSOR_EXTRA, 0xFFFF))
+        return _frame(mav, _SENSOR_ID3, _SENSOR_EXTRA, payload)
 
     def encode_controls(self, cmd: ActuatorCommand, lockstep: bool = True) -> bytes:
         """``pack(cmd_to_msg(cmd, lockstep))``, byte for byte (the last byte, ``mode``, is never 0:
@@ -747,10 +683,7 @@ class Codec:
                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, MODE_CUSTOM | MODE_ARMED)
         else:
             payload = _ACT_S.pack(int(cmd.time_us), FLAG_LOCKSTEP if lockstep else 0, *_ZERO16, MODE_CUSTOM)
-        seq = mav.seq
-        mav.seq = (seq + 1) & 0xFF
-        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _ACT_ID3 + payload
-        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _ACT_EXTRA, 0xFFFF))
+        return _frame(mav, _ACT_ID3, _ACT_EXTRA, payload)
 
     def encode_truth(self, time_us: int, truth, origin=DEFAULT_ORIGIN,
                      accel_frd: tuple[float, float, float] | None = None) -> bytes:
@@ -759,10 +692,7 @@ class Codec:
         if mav.signing.sign_outgoing:
             return self.pack(truth_to_msg(time_us, truth, origin, accel_frd))
         payload = _STATE_S.pack(*truth_fields(time_us, truth, origin, accel_frd)).rstrip(b"\0") or b"\0"
-        seq = mav.seq
-        mav.seq = (seq + 1) & 0xFF
-        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _STATE_ID3 + payload
-        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _STATE_EXTRA, 0xFFFF))
+        return _frame(mav, _STATE_ID3, _STATE_EXTRA, payload)
 
     def encode_gps(self, g: GpsSample) -> bytes:
         """``pack(gps_to_msg(g))``, byte for byte."""
@@ -772,10 +702,7 @@ class Codec:
         f = gps_fields(g)
         payload = _GPS_S.pack(f[0], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], f[11], f[1],
                               f[12], f[13], f[14]).rstrip(b"\0") or b"\0"
-        seq = mav.seq
-        mav.seq = (seq + 1) & 0xFF
-        body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + _GPS_ID3 + payload
-        return _MAGIC2 + body + _CRC_S.pack(crc16(body + _GPS_EXTRA, 0xFFFF))
+        return _frame(mav, _GPS_ID3, _GPS_EXTRA, payload)
 
     def feed(self, data: bytes, datagram: bool = False) -> list:
         """Parse bytes; ``datagram`` drops a trailing partial packet (one UDP datagram each)."""
@@ -821,7 +748,6 @@ class HilLink:
 
     side = "?"
     FAST_RX: tuple = ()  # message ids the codec decodes with the fast path (what the peer sends per step)
-    transport_udp = False  # (the UDP links: True, and recv1())
     blocking_wait = False  # (SimUdpServer: recv1(0) waits)
 
     def __init__(self, endpoint: Endpoint, sysid: int, compid: int):
@@ -872,6 +798,10 @@ class HilLink:
         most that many datagrams (TCP: chunks), for a host that polls first and knows one is there."""
         raise NotImplementedError  # pragma: no cover
 
+    def recv1(self, flags: int = 0):  # noqa: ARG002 - the UDP links' hot path takes recvfrom flags
+        """The lockstep hot path: at most one datagram (TCP: one chunk), as ``recv(1)``."""
+        return self.recv(1)
+
     def service(self) -> None:
         """Periodic housekeeping (TCP connect / accept). Cheap; call every loop iteration."""
 
@@ -900,8 +830,6 @@ WAIT_S = 0.1  # SimUdpServer.recv1(0): the longest blocking wait (a signal is se
 
 
 class _UdpMixin:
-    transport_udp = True  # one message per datagram: recv1() is the hot path
-
     def recv(self, limit: int = 0) -> list:
         out = []
         sock = self.sock
