@@ -17,8 +17,10 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# Ctrl-C: the demo stops every process it started and says so in one line (status 130); make
+# would add a line of its own for that status, so 130 ends the recipe quietly
 demo: $(STAMP)
-	$(BIN)/python -m mavlink_tools.demo
+	@$(BIN)/python -m mavlink_tools.demo || { rc=$$?; test $$rc -eq 130 || exit $$rc; }
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

@@ -1,11 +1,12 @@
 """In-process vehicle for robustness tests and `make robust`: the simulator's World and the fc's own
-FlightCore + Commander, stepped exactly as ``fc/daemon.py`` steps them per HIL_SENSOR, with no
-sockets. The ground-station side is the Commander's API (what fc/links/gcs.py calls).
+FlightStack (estimator, commander, controller), stepped as ``fc/daemon.py`` steps it per
+HIL_SENSOR, with no sockets. The ground-station side is the Commander's API (what fc/links/gcs
+calls).
 
 Hooks for hostile sensors: ``corrupt(sample) -> sample`` changes what the fc sees (the simulator's
 truth is untouched); ``drop`` (a predicate on simulated time) withholds samples as a silent
 simulator would in ``--realtime`` mode: the world keeps integrating with the last motor command and
-the fc runs ``commander.sensor_gap`` / ``core.control`` on its timer, as the real-time daemon does.
+the fc runs ``FlightStack.sensor_gap`` on its timer, as the real-time daemon does.
 
 Every time is simulated; the commander's wall clock (data-link loss) follows simulated time here.
 """
@@ -15,10 +16,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 from fc.airframe import Vehicle
-from fc.commander import Commander
-from fc.core import FlightCore
 from fc.messages import SensorSample
-from fc.params import default_store
+from fc.registry import default_store
+from fc.stack import FlightStack
 from sim_bridge.scenario import Event, Scenario, load_scenario
 from sim_bridge.world import World
 
@@ -50,9 +50,9 @@ class Rig:
         for k, v in (params or {}).items():
             self.store.set(k, v)
         self.vehicle = believed or Vehicle(geometry=scenario.vehicle.geometry)
-        self.core = FlightCore(self.vehicle, self.store)
-        self.c = Commander(self.store, self.core)
-        self.c.clock = lambda: self.world.time_us * 1e-6
+        self.stack = FlightStack(self.vehicle, self.store, clock=lambda: self.world.time_us * 1e-6)
+        self.core = self.stack.core
+        self.c = self.stack.commander
         self.sample = self.world.first_sample()
         self.u = [0.0, 0.0, 0.0, 0.0]
         self.gripper = 0.0
@@ -73,27 +73,25 @@ class Rig:
         w = self.world
         gps = w.gps_due()
         t_s = w.time_us * 1e-6
-        core, c = self.core, self.c
+        stack = self.stack
         if self.drop is not None and self.drop(t_s):
             self._gap += self.dt
-            if c.sensor_gap(self._gap, self.dt):  # the real-time timer tick without a sample
-                cmd = core.control(c.nav.sp, c.armed)
+            cmd = stack.sensor_gap(self._gap, self.dt)  # the real-time timer tick without a sample
+            if cmd is not None:
                 self.u[:] = cmd.u
         else:
             self._gap = 0.0
             if gps is not None and not (self.gps_drop is not None and self.gps_drop(t_s)):
-                core.update_gps(gps)
+                stack.gps(gps)
             s = self.sample
             if self.corrupt is not None:
                 f = self._fake
                 for k in SensorSample.__slots__:
                     setattr(f, k, getattr(s, k))
                 s = self.corrupt(f)
-            est = core.estimate(s)
-            sp = c.update(s.time_us, est)
-            cmd = core.control(sp, c.armed)
+            cmd = stack.step(s)
             self.u[:] = cmd.u
-            self.gripper = c.gripper
+            self.gripper = cmd.gripper
             self.fc_steps += 1
         self.sample = w.step(self.u, self.gripper)
         self.steps += 1

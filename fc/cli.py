@@ -134,7 +134,8 @@ def _main(argv: list[str] | None) -> int:
     except ConfigError as exc:
         return fail(str(exc))
 
-    from fc.params import ParamError, default_store
+    from fc.params import ParamError
+    from fc.registry import default_store
 
     store = default_store()
     for item in args.param:

@@ -1,10 +1,17 @@
 """Commander: arming, flight modes, failsafes -- a state machine without I/O (PX4's commander).
 
-The GCS link calls the command methods (each returns ``(MAV_RESULT, reason)``) and reads the
-state (``armed``, ``custom_mode``, ``landed_state``, ``system_status``, ``home``, events); the
-daemon calls :meth:`Commander.update` once per control step and gives the returned
-:class:`~fc.messages.Setpoint` to ``core.control(sp, commander.armed)``, and copies
-``commander.gripper`` into ``ActuatorCommand.gripper`` (HIL channel 8).
+Doors (typed, nothing else crosses them):
+
+* in, from the core (:class:`VehicleCore`): ``est`` (StateEstimate), ``sample`` (SensorSample),
+  ``controller_status()`` (ControllerStatus), ``estimator_status()`` (EstimatorStatus), ``vehicle``;
+* out, to the core: :attr:`Commander.control_mode` (ControlMode: armed, mass adaptation on/off,
+  the blind landing's open-loop thrust and attitude hold) and the Setpoint :meth:`update` returns;
+  ``gripper`` goes to HIL channel 8;
+* the ground-station link calls the public command methods (each returns ``(MAV_RESULT,
+  reason)``), reads :meth:`vehicle_status` and takes what the commander has to say from its
+  outbox (``events``, ``reached``, ``changed``).
+
+The host (fc.stack.FlightStack) calls :meth:`Commander.update` once per control step.
 
 Modes use PX4's custom_mode layout ``main << 16 | sub << 24``:
 HOLD (4, 3), TAKEOFF (4, 2), LAND (4, 6), MISSION (4, 4), RTL (4, 5), OFFBOARD (6, 0).
@@ -16,130 +23,68 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 from fc import mission as M
+from fc.airframe import G, Vehicle
 from fc.envelope import Envelope
 from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable
-from fc.messages import Setpoint, StateEstimate
+from fc.messages import (ControllerStatus, ControlMode, EstimatorStatus, Home, SensorSample, Setpoint,
+                         StateEstimate)
+from fc.modes import (ACCEPTED, DENIED, FAILED, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND,  # noqa: F401
+                      LANDED_TAKEOFF, MAIN_ACRO, MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL,
+                      MAIN_STABILIZED, MODE_ALIASES, MODE_BY_NUMBER, MODES, SEV_CRITICAL, SEV_ERROR, SEV_INFO,
+                      SEV_NOTICE, SEV_WARNING, STATE_ACTIVE, STATE_CRITICAL, STATE_STANDBY, SUB_LAND, SUB_LOITER,
+                      SUB_MISSION, SUB_RTL, SUB_TAKEOFF, TEMPORARILY_REJECTED, UNSUPPORTED, UNSUPPORTED_NAMES,
+                      custom_mode_of, mode_name, parse_mode_name)
 from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, MissionRunner, Navigator, wrap_pi
+from fc.ratelimit import TokenBucket
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 3, 4, 5, 6
-# MAV_STATE
-STATE_STANDBY, STATE_ACTIVE, STATE_CRITICAL = 3, 4, 5
-# MAV_LANDED_STATE
-LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
-
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
-
-MODES = {  # name -> (main, sub)
-    "HOLD": (MAIN_AUTO, SUB_LOITER),
-    "TAKEOFF": (MAIN_AUTO, SUB_TAKEOFF),
-    "LAND": (MAIN_AUTO, SUB_LAND),
-    "MISSION": (MAIN_AUTO, SUB_MISSION),
-    "RTL": (MAIN_AUTO, SUB_RTL),
-    "OFFBOARD": (MAIN_OFFBOARD, 0),
-}
-MODE_BY_NUMBER = {v: k for k, v in MODES.items()}
 _OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
-MODE_ALIASES = {"LOITER": "HOLD", "AUTO.LOITER": "HOLD", "AUTO.TAKEOFF": "TAKEOFF", "AUTO.LAND": "LAND",
-                "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL", "AUTO": "MISSION"}
-UNSUPPORTED_NAMES = {MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_POSCTL: "POSCTL", MAIN_ACRO: "ACRO",
-                     MAIN_STABILIZED: "STABILIZED", 8: "RATTITUDE"}
 
 FORCE_MAGIC = (21196.0, 2989.0)  # ARM_DISARM p2: MAVSDK / PX4 force, MAVProxy force
 MAX_TILT_ARM_RAD = math.radians(30.0)
-G = 9.8  # m/s^2 (Table I)
 DENY_REPEAT_S = 0.5  # an identical refusal text is not repeated within this (simulated) time
 DENY_TEXTS_PER_S = 20.0  # refusal texts said per second of wall time, at most (burst as many)
-
-
-def custom_mode_of(main: int, sub: int) -> int:
-    return ((main & 0xFF) << 16) | ((sub & 0xFF) << 24)
-
-
-def mode_name(main: int, sub: int) -> str:
-    return MODE_BY_NUMBER.get((main, sub), f"{main}/{sub}")
-
-
-def parse_mode_name(name: str) -> tuple[int, int] | None:
-    n = name.strip().upper()
-    n = MODE_ALIASES.get(n, n)
-    return MODES.get(n)
-
-
-@dataclass(slots=True)
-class Home:
-    lat: float
-    lon: float
-    alt: float  # AMSL, m
-    x: float  # local NED, m
-    y: float
-    z: float
-    yaw: float
-
-
-def _get(obj, *names, default=None):
-    """First existing attribute (or mapping key) of ``obj`` among ``names``."""
-    for n in names:
-        if isinstance(obj, dict):
-            if n in obj:
-                return obj[n]
-        elif hasattr(obj, n):
-            return getattr(obj, n)
-    return default
-
-
 SENSORS = ("gyro", "accel", "mag", "baro", "gps")
 
 
-def sensor_health(core) -> dict[str, bool | None]:
-    """Per-sensor health from ``core.healthy`` (a dict or an object with boolean attributes gyro,
-    accel, mag, baro, gps). Missing keys are None (unknown)."""
-    h = _get(core, "healthy", "health", default=None)
-    out: dict[str, bool | None] = {}
-    for s in SENSORS:
-        v = None
-        if h is not None:
-            v = _get(h, s, {"baro": "pressure"}.get(s, s), default=None)
-            if callable(v):
-                v = v()
-        out[s] = None if v is None else bool(v)
-    return out
+class VehicleCore(Protocol):
+    """What the commander reads from the core (fc.core.FlightCore; tests use a kinematic stand-in)."""
+
+    vehicle: Vehicle  # the airframe the fc believes
+    est: StateEstimate  # the latest estimate
+    sample: SensorSample  # the sample it came from
+
+    def controller_status(self) -> ControllerStatus: ...
+
+    def estimator_status(self) -> EstimatorStatus: ...
 
 
-def origin_of(core) -> M.LocalFrame | None:
-    """The estimator's local origin as a LocalFrame, or None before the first GPS fix. From
-    ``core.origin`` ((lat_deg, lon_deg, alt_m) or an object with lat/lon/alt) when the core has
-    one, else ``core.estimator.origin_lat_deg / origin_lon_deg / origin_alt_m``."""
-    o = _get(core, "origin", default=None)
-    if o is None:
-        est = _get(core, "estimator", default=None)
-        if est is None:
-            return None
-        o = _get(est, "origin", default=None)
-        if o is None:  # fc.estimation.Estimator: origin_lat_deg / origin_lon_deg / origin_alt_m (NaN until set)
-            lat = _get(est, "origin_lat_deg", default=None)
-            if lat is None:
-                return None
-            o = (lat, _get(est, "origin_lon_deg"), _get(est, "origin_alt_m"))
-    if isinstance(o, M.LocalFrame):
-        return o
-    try:
-        if isinstance(o, (tuple, list)):
-            lat, lon, alt = float(o[0]), float(o[1]), float(o[2])
-        else:
-            lat = float(_get(o, "lat", "lat_deg", "lat0"))
-            lon = float(_get(o, "lon", "lon_deg", "lon0"))
-            alt = float(_get(o, "alt", "alt_m", "alt0"))
-    except (TypeError, ValueError, IndexError):
-        return None
-    if not all(math.isfinite(v) for v in (lat, lon, alt)):
-        return None
-    return M.LocalFrame(lat, lon, alt)
+@dataclass(slots=True)
+class VehicleStatus:
+    """Commander -> ground-station link (PX4's vehicle_status, home_position, vehicle_land_detected
+    and mission_result in one): a snapshot, refreshed by :meth:`Commander.vehicle_status`."""
+
+    armed: bool = False
+    main_mode: int = MAIN_AUTO
+    sub_mode: int = SUB_LOITER
+    custom_mode: int = 0  # PX4 layout
+    system_status: int = STATE_STANDBY  # MAV_STATE
+    landed_state: int = LANDED_ON_GROUND  # MAV_LANDED_STATE
+    in_air: bool = False
+    home: Home | None = None
+    frame: M.LocalFrame | None = None  # the estimator's local origin (None before a GPS fix)
+    mission_count: int = 0
+    mission_current: int = 0
+    mission_state: int = 0  # MISSION_STATE_* of MISSION_CURRENT
+    in_mission_mode: bool = False
+    refused: int = 0  # commands / setpoints / parameters refused for their values
+
+
+# MISSION_STATE (MAVLink MISSION_CURRENT.mission_state)
+MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE, MISSION_STATE_PAUSED, \
+    MISSION_STATE_COMPLETE = 1, 2, 3, 4, 5
 
 
 def _est_finite(e: StateEstimate) -> bool:
@@ -151,13 +96,14 @@ def _est_finite(e: StateEstimate) -> bool:
 
 
 class Commander:
-    def __init__(self, store, core, mission: M.MissionStore | None = None):
+    def __init__(self, store, core: VehicleCore, mission: M.MissionStore | None = None):
         self.store = store
         self.core = core
+        self.vehicle = core.vehicle
+        self.control_mode = ControlMode()  # out: to core.control, with the Setpoint of update()
         self.mission = mission if mission is not None else M.MissionStore()
         self.nav = Navigator(store)
         self.runner = MissionRunner(store, self.nav, self.mission)
-        self.armed = False
         self.main_mode, self.sub_mode = MODES["HOLD"]
         self.custom_mode = custom_mode_of(self.main_mode, self.sub_mode)  # PX4 layout; kept with the mode
         self.in_air = False
@@ -185,22 +131,33 @@ class Commander:
         self.fs = Failsafes(store)
         self.refused = 0  # commands / setpoints refused for their values (SYS_STATUS errors_count2)
         self._said: dict[str, int] = {}  # rate limit of repeated refusal texts (key -> sim time us)
-        self._deny_tokens = DENY_TEXTS_PER_S
-        self._deny_wall = 0.0
+        self._deny_bucket = TokenBucket(DENY_TEXTS_PER_S, DENY_TEXTS_PER_S)  # wall clock
         self.denials_unsaid = 0
         self._last_z = self._last_vz = 0.0  # of the last finite estimate (the blind landing starts there)
         self._last_att = (0.0, 0.0, 0.0, 0.0, 0.0)
-        self._has_sample = hasattr(core, "sample")
+        self._frame: M.LocalFrame | None = None
+        self._vs = VehicleStatus()
         self._fs_n = 0
         self._fs_dt = 0.0
 
     # --- state views ----------------------------------------------------------------------------
     @property
+    def armed(self) -> bool:
+        return self.control_mode.armed
+
+    @armed.setter
+    def armed(self, v: bool) -> None:
+        self.control_mode.armed = v
+
+    @property
     def mode(self) -> str:
         return mode_name(self.main_mode, self.sub_mode)
 
-    def _is(self, name: str) -> bool:
+    def is_mode(self, name: str) -> bool:
+        """The current mode is ``name`` (a key of fc.modes.MODES)."""
         return (self.main_mode, self.sub_mode) == MODES[name]
+
+    _is = is_mode
 
     @property
     def landed_state(self) -> int:
@@ -221,11 +178,50 @@ class Commander:
 
     @property
     def frame(self) -> M.LocalFrame | None:
-        return origin_of(self.core)
+        """The estimator's local origin as a LocalFrame; None before the first GPS fix."""
+        o = self.core.estimator_status().origin
+        if o is None:
+            return None
+        f = self._frame
+        if f is None or (f.lat0, f.lon0, f.alt0) != o:  # the origin is refined now and then
+            f = self._frame = M.LocalFrame(*o)
+        return f
 
     def latest_estimate(self) -> StateEstimate:
-        e = _get(self.core, "est", default=None)
-        return e if isinstance(e, StateEstimate) else self.est
+        return self.core.est
+
+    def sensor_health(self) -> dict[str, bool]:
+        """Per-sensor health (gyro, accel, mag, baro, gps) from the estimator."""
+        return self.core.estimator_status().health()
+
+    def vehicle_status(self) -> VehicleStatus:
+        """The state the ground-station link reports, refreshed now (one reused object)."""
+        v = self._vs
+        v.armed = self.armed
+        v.main_mode, v.sub_mode, v.custom_mode = self.main_mode, self.sub_mode, self.custom_mode
+        v.system_status = self.system_status
+        v.landed_state = self.landed_state
+        v.in_air = self.in_air
+        v.home = self.home
+        v.frame = self.frame
+        mis = self.mission
+        n = len(mis)
+        v.mission_count = n
+        v.mission_current = mis.current if n else 0
+        r = self.runner
+        if n == 0:
+            v.mission_state = MISSION_STATE_NO_MISSION
+        elif r.finished:
+            v.mission_state = MISSION_STATE_COMPLETE
+        elif r.active:
+            v.mission_state = MISSION_STATE_ACTIVE
+        elif mis.current > 0:
+            v.mission_state = MISSION_STATE_PAUSED
+        else:
+            v.mission_state = MISSION_STATE_NOT_STARTED
+        v.in_mission_mode = self.is_mode("MISSION")
+        v.refused = self.refused
+        return v
 
     def event(self, severity: int, text: str) -> None:
         self.events.append((severity, text))
@@ -256,8 +252,8 @@ class Commander:
             return False, "no position estimate (GPS)"
         if not e.converged:
             return False, "estimator not converged"
-        for s, ok in sensor_health(self.core).items():
-            if ok is False and (s != "gps" or need_pos):
+        for s, ok in self.sensor_health().items():
+            if not ok and (s != "gps" or need_pos):
                 return False, f"{s} unhealthy"
         if need_pos and self.frame is None:
             return False, "no GPS origin yet"
@@ -280,19 +276,16 @@ class Commander:
         # station: the same refusal is not said again within 0.5 s (simulated), and at most
         # DENY_TEXTS_PER_S refusals a second (wall) are said at all; the rest are counted and
         # summed up in one STATUSTEXT later
-        wall = self.clock()
-        tk = min(DENY_TEXTS_PER_S, self._deny_tokens + (wall - self._deny_wall) * DENY_TEXTS_PER_S)
-        self._deny_wall = wall
-        if tk < 1.0:
-            self._deny_tokens = tk
+        if not self._deny_bucket.take(self.clock()):
             self.denials_unsaid += 1
             return DENIED, text
-        self._deny_tokens = tk - 1.0
         if self.denials_unsaid:
             self.event(SEV_WARNING, f"{self.denials_unsaid} more refusals not shown (too many)")
             self.denials_unsaid = 0
         self._say_limited("deny:" + text, SEV_CRITICAL, text, DENY_REPEAT_S)
         return DENIED, text
+
+    deny = _deny  # public: the link refuses a command for a reason only it knows (same texts, same limits)
 
     # --- commands (GCS link) --------------------------------------------------------------------
     def arm(self, now_us: int | None = None, force: bool = False) -> tuple[int, str]:
@@ -334,8 +327,7 @@ class Commander:
         self.fs.coasting = False
         self.fs.dr = None
         self._set_override(math.nan)
-        if hasattr(self.core, "override_dr"):
-            self.core.override_dr = None
+        self.control_mode.blind_dr = None
         self.armed = False
         self.changed = True
         self.in_air = False
@@ -538,6 +530,28 @@ class Commander:
         if self._is("MISSION") and self.runner.active:
             self.runner.jump(seq, self.latest_estimate(), self.in_air)
         return True
+
+    def replace_mission(self, items: list) -> None:
+        """The link uploaded (or cleared, with ``[]``) the mission."""
+        self.mission.replace(items)
+        self.mission_changed()
+
+    def mission_item_outside(self, item: M.MissionItem) -> str:
+        """'' if an uploaded navigation item's target is inside the flight envelope (or cannot be
+        judged yet: no GPS origin; the mission start checks it then), else why not."""
+        frame = self.frame
+        if frame is None or not item.is_nav or item.frame not in M.GLOBAL_FRAMES:
+            return ""
+        home_alt = self.home.alt if self.home and math.isfinite(self.home.alt) else frame.alt0
+        return self.item_outside(item, frame, home_alt)
+
+    def speed_limit_note(self, speed: float) -> str:
+        """'' if ``speed`` (m/s) is within the envelope's limit, else what flying it will do."""
+        return self.env.clamp_speed(speed)[1]
+
+    def note_refused(self) -> None:
+        """Count an input refused for its value (SYS_STATUS errors_count2)."""
+        self.refused += 1
 
     def mission_changed(self) -> None:
         """The link replaced or cleared the mission: stop flying the old one (PX4 does the same)."""
@@ -798,7 +812,7 @@ class Commander:
             self._set_override(math.nan)
         if self.in_air:
             why = "estimate_nonfinite" if not finite else ""
-            if not why and self._has_sample:
+            if not why:
                 fs = self.fs
                 h = self.home
                 up = (h.z if h is not None else 0.0) - est.z > FRZ_MIN_ALT_M and nav.ground_time == 0.0
@@ -874,31 +888,18 @@ class Commander:
         # freeze mass adaptation during a landing descent and while ground contact is being
         # confirmed: the ground reaction would otherwise be learnt as a lighter vehicle (PX4
         # freezes its hover-thrust estimator likewise); the mass learnt in flight is kept
-        self.core.airborne = not ((self.in_air and nav.ground_time > 0.0) or nav.behaviour == LAND)  # maybe_landed
+        self.control_mode.adapt = not ((self.in_air and nav.ground_time > 0.0) or nav.behaviour == LAND)
         self._auto_disarm(now_us)
         return sp
 
     def _thrust_ratio(self) -> float:
         """The controller's last collective thrust over the hover thrust of its own mass estimate
-        (core.wrench.thrust / (core.mass_hat g); the airframe's nominal mass when there is
-        no estimate), NaN when the core does not say. PX4's land detector likewise compares with
-        its hover-thrust estimate: with a payload on board the nominal hover thrust is the wrong
-        yardstick (0.636 kg against 0.486 kg kept a softly tuned ASMC above the threshold on the
-        ground)."""
-        core = self.core
-        try:
-            m = core.mass_hat
-            if not 0.0 < m < math.inf:
-                m = core.vehicle.mass
-            return float(core.wrench.thrust) / (float(m) * G)
-        except (AttributeError, TypeError, ValueError, ZeroDivisionError):
-            return math.nan
-
-    @property
-    def maybe_landed(self) -> bool:
-        """Ground contact is being confirmed (PX4's maybe_landed): a hint for the controller to
-        freeze adaptation."""
-        return self.in_air and self.nav.ground_time > 0.0
+        (the airframe's nominal mass when there is none). PX4's land detector likewise compares
+        with its hover-thrust estimate: with a payload on board the nominal hover thrust is the
+        wrong yardstick (0.636 kg against 0.486 kg kept a softly tuned ASMC above the threshold
+        on the ground)."""
+        st = self.core.controller_status()
+        return st.thrust_n / self._hover_thrust(st.mass_hat)
 
     def _rtl_step(self, est: StateEstimate) -> None:
         nav = self.nav
@@ -950,7 +951,9 @@ class Commander:
         self._fs_dt += dt
         self._fs_n += 1
         if self._fs_n >= 5:
-            why = fs.estimator_step(self.core, est, self._fs_dt)
+            core = self.core
+            why = fs.estimator_step(est, core.estimator_status(), core.controller_status(),
+                                    self.control_mode.adapt, self._fs_dt)
             self._fs_n = 0
             self._fs_dt = 0.0
             if why:
@@ -981,33 +984,26 @@ class Commander:
             self.land()
 
     def _achieved_torque(self) -> tuple[float, float, float]:
-        m = getattr(getattr(self.core, "chain", None), "mixer", None)
-        if m is None:
-            return 0.0, 0.0, 0.0
-        a = m.achieved
-        return a.tx, a.ty, a.tz
+        st = self.core.controller_status()
+        return st.tx, st.ty, st.tz
 
-    def _new_dr(self):
+    def _new_dr(self) -> AttitudeDR:
         """Attitude dead reckoning from the last good sample's estimate; the rotors' torque state is
         the estimator's lagged wrench (what they produce, not the last command: the controller's
         commands switch from step to step, the rotors low-pass them)."""
-        v = _get(self.core, "vehicle", default=None)
-        if v is None or not hasattr(v, "Ixx"):
-            return None
-        est = _get(self.core, "estimator", default=None)
-        torque = getattr(est, "torque_lagged", None) or self._achieved_torque()
-        return AttitudeDR(v, *self.fs.good, torque=torque)
+        return AttitudeDR(self.vehicle, *self.fs.good, torque=self.core.estimator_status().torque_lagged)
 
-    def _hover_thrust(self) -> float:
-        m = _get(self.core, "mass_hat", default=math.nan)
-        if not (isinstance(m, float) and math.isfinite(m) and m > 0):
-            v = _get(self.core, "vehicle", default=None)
-            m = float(getattr(v, "mass", 0.486))
+    def _hover_thrust(self, m: float | None = None) -> float:
+        """N: hover thrust of the controller's mass estimate (``m``, kg, when given), else of the
+        airframe's nominal mass."""
+        if m is None:
+            m = self.core.controller_status().mass_hat
+        if not 0.0 < m < math.inf:
+            m = self.vehicle.mass
         return m * G
 
     def _set_override(self, thrust_n: float) -> None:
-        if hasattr(self.core, "override_thrust"):
-            self.core.override_thrust = thrust_n
+        self.control_mode.blind_thrust_n = thrust_n
 
     def _start_blind(self, name: str) -> None:
         """No usable sensor data in the air: the open-loop landing of fc/failsafe.py."""
@@ -1023,11 +1019,10 @@ class Commander:
         self.runner.stop()
         self._set_mode("LAND", announce=False)
         self.changed = True
-        self.core.airborne = False  # no adaptation on what is left
+        self.control_mode.adapt = False  # no adaptation on what is left
         if fs.dr is None:
             fs.dr = self._new_dr()
-        if hasattr(self.core, "override_dr"):
-            self.core.override_dr = fs.dr
+        self.control_mode.blind_dr = fs.dr
         self.event(SEV_CRITICAL, f"{self.FAILSAFE_TEXT.get(name, name)}: blind landing, motors off in "
                    f"{fs.blind.duration_s:.1f} s")
 
@@ -1036,17 +1031,16 @@ class Commander:
         the bad one) and a finite attitude estimate; never on a frozen or lost stream."""
         if self.fs.active not in ("sensor_bad",):
             return False
-        s = _get(self.core, "sample", default=None)
         e = self.est
-        return (s is not None and gyro_usable(s)
+        return (gyro_usable(self.core.sample)
                 and all(math.isfinite(v) for v in (e.roll, e.pitch, e.p, e.q, e.r)))
 
     def _blind_step(self, dt: float, level: bool = False) -> Setpoint:
         b = self.fs.blind
         b.t += dt
-        if hasattr(self.core, "override_level"):
-            self.core.override_level = level
-            self.core.override_dt = dt
+        cm = self.control_mode
+        cm.blind_level = level
+        cm.blind_dt = dt
         if b.done:
             self._do_disarm("blind landing complete, motors stopped")
             self.nav.idle(self.est)
@@ -1054,37 +1048,34 @@ class Commander:
         self._set_override(b.ratio() * self._hover_thrust())
         return self.nav.sp
 
-    def sensor_gap(self, gap_s: float, dt: float) -> bool:
+    def sensor_gap(self, gap_s: float, dt: float) -> Setpoint | None:
         """``--realtime``: a timer tick without a new sample, ``gap_s`` seconds after the last one.
-        Returns True when the host must run ``core.control`` and send the motors now (a blind
-        landing is flying, or has just stopped the motors)."""
+        Returns the setpoint when the host must run ``core.control`` with :attr:`control_mode` and
+        send the motors now (a dead-reckoned hold or a blind landing is flying, or the blind
+        landing has just stopped the motors), else None."""
         fs = self.fs
         if not self.armed:
-            return False
+            return None
         if fs.blind is None:
             if not self.in_air or gap_s < COAST_AFTER_S:
-                return False
+                return None
             if not fs.coasting:  # a short gap: level the dead-reckoned attitude, hover thrust
                 fs.coasting = True
                 e = self.est
                 fs.good = (e.roll, e.pitch, e.p, e.q, e.r)  # the last sample's estimate
                 fs.dr = self._new_dr()
-                if fs.dr is not None:  # the simulator held the last command meanwhile
-                    n = max(1, int(gap_s / 0.002))
-                    for _ in range(n):
-                        fs.dr.step(*self._achieved_torque(), gap_s / n)
-                if hasattr(self.core, "override_dr"):
-                    self.core.override_dr = fs.dr
-                    self.core.override_level = False
+                n = max(1, int(gap_s / 0.002))  # the simulator held the last command meanwhile
+                for _ in range(n):
+                    fs.dr.step(*self._achieved_torque(), gap_s / n)
+                self.control_mode.blind_dr = fs.dr
+                self.control_mode.blind_level = False
             if gap_s < self.store.get("COM_SNS_LOSS_T"):
-                if hasattr(self.core, "override_dt"):
-                    self.core.override_dt = dt
+                self.control_mode.blind_dt = dt
                 self._set_override(self._hover_thrust())
-                return True
+                return self.nav.sp
             fs.coasting = False
             self._start_blind("sensor_lost")
-        self._blind_step(dt)
-        return True
+        return self._blind_step(dt)
 
     def _auto_disarm(self, now_us: int) -> None:
         if not self.armed or self.in_air:

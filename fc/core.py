@@ -1,14 +1,21 @@
-"""FlightCore: the one control path (estimator -> reference -> controller -> mixer).
+"""FlightCore: the estimator and the control chain (reference generator, controller, mixer).
 
-Hosts (the SITL daemon, the in-process loop, the benchmark, the tests) call, per sensor sample::
+The host (:class:`fc.stack.FlightStack`) calls, per sensor sample::
 
     est = core.estimate(sample)          # dt from sample.time_us (the system's one clock)
-    sp  = <navigation>(est)              # commander / scenario setpoints
-    cmd = core.control(sp, armed)        # ActuatorCommand echoing sample.time_us
+    sp, mode = <commander>(est, ...)     # Setpoint and ControlMode from the commander
+    cmd = core.control(sp, mode)         # ActuatorCommand echoing sample.time_us
+
+What the core publishes (typed messages, refreshed every step, read by the commander, the GCS
+link and the flight log): ``est`` (StateEstimate), ``sample`` (the SensorSample it fused),
+and, refreshed on call, :meth:`controller_status` (ControllerStatus) and :meth:`estimator_status`
+(EstimatorStatus); for logs ``ref``, ``ctrl``, ``wrench``, ``cmd``, ``flying``, ``saturated``, ``dt``.
 
 No I/O, no allocation per step. Motors are exactly zero while disarmed, at MOT_SPIN_ARM while armed
 on the ground (``Setpoint.idle``), and never NaN (the controller keeps its last good wrench on a
-non-finite input; the mixer turns a non-finite wrench into zero motors).
+non-finite input; the mixer turns a non-finite wrench into zero motors). While the commander's
+ControlMode carries a blind-landing thrust (fc/failsafe.py), the motors fly that open-loop
+collective instead, with no use of the state estimate.
 """
 from __future__ import annotations
 
@@ -17,8 +24,8 @@ import math
 from fc.airframe import Vehicle
 from fc.control import ControlChain
 from fc.estimation import Estimator
-from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ActuatorCommand, GpsSample,
-                         SensorSample, Setpoint, StateEstimate, Wrench)
+from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ActuatorCommand, ControllerStatus,
+                         ControlMode, EstimatorStatus, GpsSample, SensorSample, Setpoint, StateEstimate, Wrench)
 from fc.params import ParamStore
 
 DT_MIN_S = 1e-4  # dt outside [DT_MIN_S, DT_MAX_S] is clamped (a stalled or jittery link)
@@ -30,15 +37,7 @@ _isfinite = math.isfinite
 
 
 class FlightCore:
-    """Estimator + control chain (reference generator, controller, mixer) for one vehicle model.
-
-    Attributes read by logs and telemetry after each step: ``sample``, ``est``, ``ref``, ``ctrl``,
-    ``wrench`` (what the mixer asks of the motors), ``cmd``, ``flying``, ``saturated``, ``dt``.
-    ``airborne`` (set by the host's land detector; True by default) gates the mass adaptation.
-    ``override_thrust`` (N; NaN = off, the default) is set by the commander's blind landing
-    (fc/failsafe.py): while armed, ``control`` then drives all four motors equally to that collective
-    thrust, with no torque and without the estimate (there is no usable one).
-    """
+    """Estimator + control chain for one vehicle model (see the module docstring)."""
 
     def __init__(self, vehicle: Vehicle, store: ParamStore):
         self.vehicle = vehicle
@@ -50,11 +49,6 @@ class FlightCore:
         self.cmd = ActuatorCommand()
         self.cmd.u = self.chain.u
         self.dt = 0.002  # s, the last step's dt
-        self.airborne = True
-        self.override_thrust = math.nan
-        self.override_level = False  # blind landing: hold the attitude level from the live gyro ...
-        self.override_dr = None  # ... else from this fc.failsafe.AttitudeDR (dead reckoning)
-        self.override_dt = 0.0  # s, the blind step's dt (the timer's in --realtime)
         self._ow = Wrench()
         # views of the chain for logs and telemetry: plain attributes (the flight log reads them
         # every step), refreshed after each chain step; ref and wrench are the chain's own objects
@@ -63,6 +57,10 @@ class FlightCore:
         self.ctrl = self.chain.ctrl
         self.flying = self.chain.flying
         self.saturated = self.chain.saturated
+        self._ctl_status = ControllerStatus(thrust_max_n=vehicle.thrust_max)
+        self._est_status = EstimatorStatus()
+        self._blind = False  # the last step flew the blind landing's open-loop collective
+        self._blind_demand = 0.0
         self.nonfinite = 0  # motor outputs that had to be replaced (must stay 0: the mixer guards)
         self.steps = 0
         self.gps: GpsSample | None = None  # the last fix received (telemetry: GPS_RAW_INT)
@@ -107,38 +105,74 @@ class FlightCore:
             self._seen_us["gps"] = max(self._last_us, 0)
         self.estimator.update_gps(gps)
 
-    @property
-    def healthy(self) -> dict[str, bool]:
-        """Per-sensor health for SYS_STATUS and the arming checks: the group arrived recently (sim
-        time) and the estimate it feeds is valid."""
+    def reset_clock(self) -> None:
+        """A new simulation (time went back): the next sample is fused as the first one."""
+        self._last_us = -1
+
+    def estimator_status(self) -> EstimatorStatus:
+        """Sensor health and the estimator's own status, refreshed now (one reused object).
+
+        A sensor is healthy when its group arrived recently (simulated time) and the estimate it
+        feeds is valid."""
         now = self._last_us
         seen = self._seen_us
         est = self.est
+        e = self.estimator
+        s = self._est_status
 
         def fresh(k: str, timeout: int = SENSOR_TIMEOUT_US) -> bool:
             return seen[k] >= 0 and now - seen[k] <= timeout
 
-        return {
-            "gyro": fresh("gyro") and est.attitude_valid,
-            "accel": fresh("accel") and est.attitude_valid,
-            "mag": fresh("mag") and est.attitude_valid,
-            "baro": fresh("baro") and est.alt_valid,
-            "gps": fresh("gps", GPS_TIMEOUT_US) and est.pos_valid,
-        }
+        att = est.attitude_valid
+        s.gyro_ok = fresh("gyro") and att
+        s.accel_ok = fresh("accel") and att
+        s.mag_ok = fresh("mag") and att
+        s.baro_ok = fresh("baro") and est.alt_valid
+        s.gps_ok = fresh("gps", GPS_TIMEOUT_US) and est.pos_valid
+        lat, lon, alt = e.origin_lat_deg, e.origin_lon_deg, e.origin_alt_m
+        s.origin = (lat, lon, alt) if _isfinite(lat + lon + alt) else None
+        s.z_fast = e.z_fast
+        s.z_recoveries = e.z_recoveries
+        s.z_innovation_lp = e.z_innovation_lp
+        s.rejected = e.rejected
+        s.gps_rejected = e.gps_rejected
+        s.torque_lagged = e.torque_lagged
+        return s
 
-    def control(self, sp: Setpoint, armed: bool) -> ActuatorCommand:
-        """One control step on the latest estimate. Returns the reused ActuatorCommand."""
+    def controller_status(self) -> ControllerStatus:
+        """What the controller and the mixer did in the last step, refreshed now (one reused object)."""
+        st = self._ctl_status
+        chain = self.chain
+        a = chain.wrench
+        ctrl = chain.ctrl
+        st.thrust_n = a.thrust
+        st.tx = a.tx
+        st.ty = a.ty
+        st.tz = a.tz
+        st.demand_n = self._blind_demand if self._blind else ctrl.wrench.thrust
+        st.thrust_cut = chain.mixer.thrust_cut
+        st.mass_hat = ctrl.mass_hat
+        st.has_mass_estimate = ctrl.has_mass_estimate
+        st.saturated = chain.saturated
+        st.flying = chain.flying
+        return st
+
+    def control(self, sp: Setpoint, mode: ControlMode) -> ActuatorCommand:
+        """One control step on the latest estimate, as ``mode`` (the commander's) says. Returns
+        the reused ActuatorCommand."""
         cmd = self.cmd
         cmd.time_us = self.sample.time_us
+        armed = mode.armed
         cmd.armed = armed
         self.steps += 1
-        ot = self.override_thrust
+        chain = self.chain
+        ot = mode.blind_thrust_n
         if ot == ot and armed:  # blind landing: open-loop collective, no position / altitude estimate
             w = self._ow
             w.thrust = ot
             w.tx = w.ty = w.tz = 0.0
-            dr = self.override_dr
-            if self.override_level:  # the gyro still works: a PD attitude hold (level, no yaw rate)
+            dr = mode.blind_dr
+            if mode.blind_level:  # the gyro still works: a PD attitude hold (level, no yaw rate)
                 e, v = self.est, self.vehicle
                 tx = -v.Ixx * (BLIND_KP * e.roll + BLIND_KD * e.p)
                 ty = -v.Iyy * (BLIND_KP * e.pitch + BLIND_KD * e.q)
@@ -147,18 +181,19 @@ class FlightCore:
                     w.tx, w.ty, w.tz = tx, ty, tz
             elif dr is not None:  # no gyro: level the dead-reckoned attitude
                 w.tx, w.ty, w.tz = dr.command()
-            u = self.chain.u
-            mixer = self.chain.mixer
-            mixer.mix(w, u)
+            mixer = chain.mixer
+            mixer.mix(w, chain.u)
+            a = mixer.achieved
             if dr is not None:
-                a = mixer.achieved
-                dr.step(a.tx, a.ty, a.tz, self.override_dt)
+                dr.step(a.tx, a.ty, a.tz, mode.blind_dt)
+            self._blind = True
+            self._blind_demand = ot
             return cmd
-        chain = self.chain
-        u = chain.control(sp, self.est, self.dt, armed, self.airborne)
+        u = chain.control(sp, self.est, self.dt, armed, mode.adapt)
         self.ctrl = chain.ctrl  # (FC_CTRL may have switched it)
         self.flying = chain.flying
         self.saturated = chain.saturated
+        self._blind = False
         if not (_isfinite(u[0]) and _isfinite(u[1]) and _isfinite(u[2]) and _isfinite(u[3])):
             self.nonfinite += 1  # defence in depth: the mixer already never returns NaN
             u[0] = u[1] = u[2] = u[3] = 0.0

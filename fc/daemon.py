@@ -6,10 +6,10 @@ at least every SWEEP_S of wall time and whenever the HIL socket is empty (docs/S
 
 Lockstep (default), PX4's SimulatorMavlink contract::
 
-    HIL_SENSOR(time_usec) -> core.estimate -> commander.update -> core.control
+    HIL_SENSOR(time_usec) -> stack.step (fc.stack.FlightStack: estimate, commander, control)
                           -> exactly one HIL_ACTUATOR_CONTROLS(time_usec, flags=1)   (sent at once)
                           -> flight log record, gcs.tick(time_usec)   (after the reply; 250 Hz of sim time)
-    HIL_GPS               -> core.update_gps
+    HIL_GPS               -> stack.gps
     HIL_STATE_QUATERNION  -> ignored (ground truth: never used for control)
 
 The fc's clock is the simulator's ``time_usec`` (SPEC 'Clock'): every time the fc sends anywhere
@@ -111,36 +111,36 @@ class Daemon:
     """The fc process. Build with a vehicle model, a parameter store and a config; ``run()``."""
 
     def __init__(self, vehicle, store, cfg: DaemonConfig, out=None, err=None):
-        from fc.commander import Commander
-        from fc.core import FlightCore
         from fc.links.gcs import GcsServer
+        from fc.stack import FlightStack
 
         self.cfg = cfg
         self.out = out or sys.stdout
         self.err = err or sys.stderr
         self.vehicle = vehicle
         self.store = store
-        self.core = FlightCore(vehicle, store)
-        self.commander = Commander(store, self.core)
+        self.stack = FlightStack(vehicle, store)
+        self.core = self.stack.core
+        self.commander = self.stack.commander
         self.lockstep = not cfg.realtime
         self.link: hil.HilLink | None = None
         self.gcs = None
         self.logger = None
         self.stop = None
-        try:
-            self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core)
-            self.link = hil.open_fc_link(cfg.sim)
-        except BaseException:
-            self._close_io()
-            raise
-        link = self.link
-        self.gcs.hil_errors = lambda: link.bad + link.rx_foreign  # SYS_STATUS errors_comm: every link
         if cfg.log_dir:
             from fc.flightlog import FlightLogger
 
             self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(),
                                        info={"sim": str(cfg.sim), "mode": "lockstep" if self.lockstep else "realtime"})
-            self._hook_log()
+            store.subscribe(self._log_param)
+        try:
+            self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core,
+                                 on_text=self._log_text if self.logger is not None else None,
+                                 comm_errors=self._hil_errors)
+            self.link = hil.open_fc_link(cfg.sim)
+        except BaseException:
+            self._close_io()
+            raise
         self._sample = SensorSample()
         self._gps = GpsSample()
         self._fallback = ActuatorCommand()
@@ -181,28 +181,23 @@ class Daemon:
         self._poll_fds: tuple = ()
         self._link_fd = -1
 
-    def _hook_log(self) -> None:
-        """Flight-log events: every STATUSTEXT the GCS link sends (commander events) and every
-        parameter change, stamped with simulated time."""
-        logger, gcs = self.logger, self.gcs
-        send_text = gcs.statustext
+    # -- flight-log hooks: every STATUSTEXT sent and every parameter change, in simulated time --
+    def _log_text(self, severity: int, text: str) -> None:
+        try:
+            self.logger.log_event(self.now_us, text, severity)
+        except Exception as exc:  # noqa: BLE001
+            self._fault("flight log event", exc)
 
-        def statustext(severity: int, text: str) -> None:
-            try:
-                logger.log_event(self.now_us, text, severity)
-            except Exception as exc:  # noqa: BLE001
-                self._fault("flight log event", exc)
-            send_text(severity, text)
+    def _log_param(self, name: str, value: float) -> None:
+        try:
+            self.logger.log_param(name, value, self.now_us)
+        except Exception as exc:  # noqa: BLE001
+            self._fault("flight log param", exc)
 
-        gcs.statustext = statustext
-
-        def on_param(name: str, value: float) -> None:
-            try:
-                logger.log_param(self.now_us, name, value)
-            except Exception as exc:  # noqa: BLE001
-                self._fault("flight log param", exc)
-
-        self.store.subscribe(on_param)
+    def _hil_errors(self) -> int:
+        """Bad and foreign HIL datagrams (SYS_STATUS errors_comm counts every link)."""
+        link = self.link
+        return link.bad + link.rx_foreign if link is not None else 0
 
     # -- output ----------------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -225,13 +220,10 @@ class Daemon:
     # -- the sensor step -------------------------------------------------------------------------
     def _step(self, sample: SensorSample, t_rx_ns: int) -> None:
         """estimate -> commander -> control -> one HIL_ACTUATOR_CONTROLS; then log and GCS."""
-        core, commander, link = self.core, self.commander, self.link
+        link = self.link
         t = sample.time_us
         try:
-            est = core.estimate(sample)
-            sp = commander.update(t, est)
-            cmd = core.control(sp, commander.armed)
-            cmd.gripper = commander.gripper  # HIL channel 8 (the simulator latches it)
+            cmd = self.stack.step(sample)
             fb = self._fallback
             fb.armed = cmd.armed
             fb.u[:] = cmd.u
@@ -265,7 +257,8 @@ class Daemon:
                 self._ab_window(t_sent)
             if self._log_on:
                 try:
-                    self.logger.log_step(core, commander.custom_mode, commander.armed, t)
+                    c = self.commander
+                    self.logger.log_step(self.core, c.custom_mode, c.armed, t)
                 except Exception as exc:
                     self._fault("flight log", exc)
         due = self._gcs_due
@@ -331,7 +324,7 @@ class Daemon:
                 if mid == _SENSOR:
                     self._on_sensor(t_rx, m)
                 elif mid == _GPS:
-                    self.core.update_gps(hil.msg_to_gps(m, self._gps))
+                    self.stack.gps(hil.msg_to_gps(m, self._gps))
                     self.gps_count += 1
                 elif mid == _TRUTH:
                     self.truth_ignored += 1
@@ -446,7 +439,7 @@ class Daemon:
 
     def _status_line(self) -> None:
         lat = self.latency.summary_us()
-        mh = getattr(self.core, "mass_hat", math.nan)
+        mh = self.core.mass_hat
         self.say(f"t={self.now_us * 1e-6:8.2f} s  armed={int(bool(self.commander.armed))}  "
                  f"steps={self.steps}  m_hat={mh:.3f} kg  latency p50={lat['p50']} us p99={lat['p99']} us")
 
@@ -547,10 +540,8 @@ class Daemon:
         dead-reckoned attitude after 20 ms, blind landing after COM_SNS_LOSS_T). When it flies, the
         motors go out now, answering the last sample (the simulator takes the newest controls)."""
         try:
-            c = self.commander
-            if c.sensor_gap((now_ns - self._sample_rx_ns) * 1e-9, period_ns * 1e-9):
-                cmd = self.core.control(c.nav.sp, c.armed)
-                cmd.gripper = c.gripper
+            cmd = self.stack.sensor_gap((now_ns - self._sample_rx_ns) * 1e-9, period_ns * 1e-9)
+            if cmd is not None:
                 self.link.send_bytes(self.link.encode_controls(cmd, False))
                 self.gcs.tick(self.now_us)  # the failsafe's STATUSTEXT and heartbeat go out now
         except Exception as exc:  # noqa: BLE001
@@ -635,10 +626,9 @@ class Daemon:
         }
         g = self.gcs
         if g is not None:
-            d["gcs"] = {**dict(g.stats), "rx_datagrams": getattr(g, "rx_datagrams", 0),
-                        "errors": dict(getattr(g, "errors", {})),
-                        "refused": getattr(self.commander, "refused", 0)}  # hostile values refused
-        d["failsafes"] = list(getattr(getattr(self.commander, "fs", None), "history", []))
+            d["gcs"] = {**dict(g.stats), "rx_datagrams": g.rx_datagrams, "errors": dict(g.errors),
+                        "refused": self.commander.refused}  # hostile values refused
+        d["failsafes"] = list(self.commander.fs.history)
         if self._ab_ns:
             sps = {k: (v[0] / (v[1] * 1e-9) if v[1] else 0.0) for k, v in self._ab.items()}
             d["log_ab"] = {

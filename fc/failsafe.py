@@ -83,7 +83,7 @@ class AttitudeDR:
     def __init__(self, vehicle, roll: float, pitch: float, p: float, q: float, r: float,
                  torque: tuple = (0.0, 0.0, 0.0)):
         self.ixx, self.iyy, self.izz = vehicle.Ixx, vehicle.Iyy, vehicle.Izz
-        self.tau = max(1e-3, getattr(vehicle, "motor_tau", 0.02))
+        self.tau = max(1e-3, vehicle.motor_tau)
         ok = all(math.isfinite(v) for v in (roll, pitch, p, q, r))
         self.roll, self.pitch = (roll, pitch) if ok else (0.0, 0.0)
         self.p, self.q, self.r = (p, q, r) if ok else (0.0, 0.0, 0.0)
@@ -124,22 +124,18 @@ def gyro_usable(s) -> bool:
                                                and -GYRO_LIM < s.gz < GYRO_LIM)
 
 
-def thrust_saturated(core) -> bool:
-    """The collective is at its limit: the mixer achieves >= 97 % of the maximum thrust, or it cut
-    the collective below the controller's demand."""
-    chain = getattr(core, "chain", None)
-    if chain is None:
-        return bool(getattr(core, "saturated", False) and getattr(core, "thrust_cut", False))
-    m = chain.mixer
-    tmax = m.thrust_max
-    a = m.achieved.thrust
+def thrust_saturated(st) -> bool:
+    """The collective is at its limit (``st``: a ControllerStatus): the mixer achieves >= 97 % of
+    the maximum thrust, or it cut the collective below the controller's demand."""
+    tmax = st.thrust_max_n
+    a = st.thrust_n
     if a >= 0.97 * tmax:
         return True
-    return bool(m.thrust_cut) and chain.ctrl.wrench.thrust > a + 0.02 * tmax
+    return st.thrust_cut and st.demand_n > a + 0.02 * tmax
 
 
 _PARAMS = ("COM_SNS_BAD_T", "COM_ARM_WO_GPS", "COM_POS_FS_DELAY", "COM_EST_ZREC_T", "COM_EST_ALT_ERR",
-           "COM_MHAT_BND_T", "COM_THR_SAT_T", "FC_CTRL", "ASMC_M_MIN", "ASMC_M_MAX")
+           "COM_MHAT_BND_T", "COM_THR_SAT_T", "ASMC_M_MIN", "ASMC_M_MAX")
 
 
 class Failsafes:
@@ -150,8 +146,7 @@ class Failsafes:
         self.store = store
         self.history: list[dict] = []  # {"name", "t_us", "wall", "action", "safe_t_us", "safe_wall"}
         self._cache()
-        if hasattr(store, "subscribe"):
-            store.subscribe(self._on_param)
+        store.subscribe(self._on_param)
         self.reset()
 
     def _on_param(self, name: str, value: float) -> None:
@@ -168,7 +163,7 @@ class Failsafes:
         self.alt_err = g("COM_EST_ALT_ERR", 1.0)
         self.mhat_t = g("COM_MHAT_BND_T", 3.0)
         self.sat_t = g("COM_THR_SAT_T", 1.0)
-        self.check_mass = "ASMC_M_MIN" in st and g("FC_CTRL", 0.0) < 0.5
+        self.check_mass = "ASMC_M_MIN" in st
         lo, hi = sorted((g("ASMC_M_MIN", 0.0), g("ASMC_M_MAX", math.inf)))
         self.m_lo, self.m_hi = lo * (1.0 + 1e-6), hi * (1.0 - 1e-6)
 
@@ -234,9 +229,11 @@ class Failsafes:
         self.imu_bad_s += dt
         return "sensor_bad" if self.imu_bad_s >= self.bad_t else ""
 
-    def estimator_step(self, core, est, dt: float) -> str:
+    def estimator_step(self, est, es, st, adapting: bool, dt: float) -> str:
         """'' or the name of an estimator / controller failsafe due now (its timer restarts, so it
-        fires again after its full time if the condition persists after a pilot override)."""
+        fires again after its full time if the condition persists after a pilot override).
+        ``est`` StateEstimate, ``es`` EstimatorStatus, ``st`` ControllerStatus, ``adapting``: the
+        mass adaptation is allowed (airborne)."""
         if not est.alt_valid:
             return "altitude_lost"
         if self.need_gps and not est.pos_valid:
@@ -246,34 +243,33 @@ class Failsafes:
                 return "position_lost"
         elif self.pos_bad_s:
             self.pos_bad_s = 0.0
-        e = getattr(core, "estimator", None)
-        if e is not None and hasattr(e, "z_fast"):
-            # recovery mode: leaky time (a limit cycle of short recoveries adds up) and entry count
-            if e.z_fast:
-                self.zrec_s += dt
-            elif self.zrec_s > 0.0:
-                self.zrec_s = max(0.0, self.zrec_s - 0.25 * dt)
-            self._t += dt
-            n = e.z_recoveries
-            if n != self._rec_n:
-                if self._rec_n is not None:
-                    self._rec_times.append(self._t)
-                self._rec_n = n
-            rt = self._rec_times
-            if rt:
-                while rt and self._t - rt[0] > ZREC_WINDOW_S:
-                    rt.pop(0)
-            inn = e.z_innovation_lp
-            if inn > self.alt_err or inn < -self.alt_err:
-                self.alt_err_s += dt
-            elif self.alt_err_s:
-                self.alt_err_s = 0.0
-            if self.zrec_s >= self.zrec_t or self.alt_err_s >= ALT_ERR_HOLD_S or len(rt) >= ZREC_COUNT:
-                self.zrec_s = self.alt_err_s = 0.0
-                rt.clear()
-                return "estimator_diverged"
-        if self.check_mass and core.airborne:
-            m = core.mass_hat
+        e = es  # the altitude observer
+        # recovery mode: leaky time (a limit cycle of short recoveries adds up) and entry count
+        if e.z_fast:
+            self.zrec_s += dt
+        elif self.zrec_s > 0.0:
+            self.zrec_s = max(0.0, self.zrec_s - 0.25 * dt)
+        self._t += dt
+        n = e.z_recoveries
+        if n != self._rec_n:
+            if self._rec_n is not None:
+                self._rec_times.append(self._t)
+            self._rec_n = n
+        rt = self._rec_times
+        if rt:
+            while rt and self._t - rt[0] > ZREC_WINDOW_S:
+                rt.pop(0)
+        inn = e.z_innovation_lp
+        if inn > self.alt_err or inn < -self.alt_err:
+            self.alt_err_s += dt
+        elif self.alt_err_s:
+            self.alt_err_s = 0.0
+        if self.zrec_s >= self.zrec_t or self.alt_err_s >= ALT_ERR_HOLD_S or len(rt) >= ZREC_COUNT:
+            self.zrec_s = self.alt_err_s = 0.0
+            rt.clear()
+            return "estimator_diverged"
+        if self.check_mass and adapting and st.has_mass_estimate:
+            m = st.mass_hat
             if m <= self.m_lo or m >= self.m_hi:
                 self.mhat_s += dt
                 if self.mhat_s >= self.mhat_t:
@@ -281,7 +277,7 @@ class Failsafes:
                     return "mass_pinned"
             elif self.mhat_s:
                 self.mhat_s = 0.0
-        if thrust_saturated(core):
+        if thrust_saturated(st):
             self.sat_s += dt
             if self.sat_s >= self.sat_t:
                 self.sat_s = 0.0

@@ -162,29 +162,17 @@ def _build_fast() -> tuple[Any, Any]:
 
 _pack_fast, _values_fast = _build_fast()
 
-_SAFE_GETTERS = {
-    "s": "sample", "e": "est", "r": "ref", "c": "ctrl", "w": "wrench", "g": "cmd",
-}
-
-
 def _safe_values(core: Any, mode: Any, armed: Any, now_us: Any) -> tuple:
-    """Slow path for a core missing some attribute (e.g. the PID baseline has no sliding
-    surfaces): every field that cannot be read is NaN (0 for integers)."""
+    """Slow path for a record that would not pack (a value out of its field's range, or a host
+    core without some view): every field that cannot be read is NaN (0 for integers)."""
     env: dict[str, Any] = {"t": now_us, "m": mode, "a": armed, "core": core}
-    for k, attr in _SAFE_GETTERS.items():
-        env[k] = getattr(core, attr, None)
-    try:
-        env["u"] = env["g"].u
-    except AttributeError:
-        env["u"] = None
-    try:
-        env["o"] = env["e"].att_obs_err
-    except AttributeError:
-        env["o"] = None
-    try:
-        env["wm"] = core.vehicle.w_max
-    except AttributeError:
-        env["wm"] = math.nan
+    for k, src in (("s", "core.sample"), ("e", "core.est"), ("r", "core.ref"), ("c", "core.ctrl"),
+                   ("w", "core.wrench"), ("g", "core.cmd"), ("u", "g.u"), ("o", "e.att_obs_err"),
+                   ("wm", "core.vehicle.w_max")):
+        try:
+            env[k] = eval(src, {}, env)  # noqa: S307 - fixed expressions
+        except Exception:  # noqa: BLE001
+            env[k] = math.nan if k == "wm" else None
     out = []
     for f, code in zip(LOG_RECORD_SPEC, _SAFE_CODE):
         try:
@@ -441,6 +429,9 @@ class FlightLogger:
         """A parameter change during the flight ('P' in the data section; readers date it by the
         preceding record). Fits ``ParamStore.subscribe``: ``store.subscribe(logger.log_param)``.
         New files of later flights start with the updated values."""
+        if not isinstance(name, str) or not 0 < len(name) <= 16:
+            raise TypeError(f"log_param: a parameter name is a str of 1..16 characters, got {name!r}")
+        value = float(value)
         self.params[name] = value
         if self._open:
             self._put_bytes(UlogEncoder.param(name, value), now_us)

@@ -145,3 +145,69 @@ class ActuatorCommand:
     u: list = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     gripper: float = 0.0  # +1 release, -1 grab, 0 no change
     armed: bool = False
+
+
+# --- between the commander and the core (PX4: vehicle_control_mode / controller status topics) ----
+@dataclass(slots=True)
+class ControlMode:
+    """Commander -> core, once per commander step: how the core is to control (PX4's
+    vehicle_control_mode, plus the blind landing's open-loop override of fc/failsafe.py)."""
+
+    armed: bool = False
+    adapt: bool = True  # mass adaptation allowed (the land detector: airborne and not landing)
+    blind_thrust_n: float = NAN  # NaN: closed-loop control; else the open-loop collective, N
+    blind_level: bool = False  # blind landing: level the attitude on the live gyro ...
+    blind_dr: object | None = None  # ... else on this dead-reckoned attitude (fc.failsafe.AttitudeDR)
+    blind_dt: float = 0.0  # s, the blind step's dt (the timer's in --realtime)
+
+
+@dataclass(slots=True)
+class ControllerStatus:
+    """Core -> commander, failsafes, telemetry: what the controller and the mixer did last step."""
+
+    thrust_n: float = 0.0  # collective the motors are asked to produce (after the mixer), N
+    demand_n: float = 0.0  # collective the controller asked for, N
+    thrust_max_n: float = 0.0  # the airframe's maximum collective, N
+    tx: float = 0.0  # achieved body torques (after the mixer), N m FRD
+    ty: float = 0.0
+    tz: float = 0.0
+    mass_hat: float = NAN  # kg: the controller's mass estimate (the nominal mass without estimator)
+    has_mass_estimate: bool = False  # the controller estimates the mass (ASMC) or assumes it (PID)
+    saturated: bool = False  # the mixer cut something
+    thrust_cut: bool = False  # the mixer cut the collective
+    flying: bool = False  # armed and the controller in the loop (not idling on the ground)
+
+
+@dataclass(slots=True)
+class EstimatorStatus:
+    """Estimator -> commander, failsafes, telemetry (PX4's estimator_status / sensor health)."""
+
+    gyro_ok: bool = False  # each sensor group arrived recently (sim time) and what it feeds is valid
+    accel_ok: bool = False
+    mag_ok: bool = False
+    baro_ok: bool = False
+    gps_ok: bool = False
+    origin: tuple | None = None  # (lat deg, lon deg, alt m AMSL) of the local NED origin; None before a fix
+    z_fast: bool = False  # altitude observer in its recovery mode (fast gains)
+    z_recoveries: int = 0  # times the recovery mode was entered
+    z_innovation_lp: float = 0.0  # low-passed baro innovation of the altitude observer, m
+    rejected: int = 0  # sensor samples refused as implausible
+    gps_rejected: int = 0  # GPS fixes refused
+    torque_lagged: tuple = (0.0, 0.0, 0.0)  # the rotors' torque state (motor lag), N m FRD
+
+    def health(self) -> dict[str, bool]:
+        return {"gyro": self.gyro_ok, "accel": self.accel_ok, "mag": self.mag_ok, "baro": self.baro_ok,
+                "gps": self.gps_ok}
+
+
+@dataclass(slots=True)
+class Home:
+    """The home position (PX4 home_position): set at the first fix and at arming."""
+
+    lat: float  # deg
+    lon: float  # deg
+    alt: float  # AMSL, m
+    x: float  # local NED, m
+    y: float
+    z: float
+    yaw: float  # rad

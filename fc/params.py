@@ -1,8 +1,9 @@
 """Parameter registry: one definition per parameter (name, default, range, unit, doc).
 
 Each module declares its parameters as a list of :class:`ParamDef` (``PARAMS``) next to the code
-that uses them; :func:`default_store` collects them all. The MAVLink PARAM protocol, the docs
-(``python -m fc.params`` prints the table) and the controllers all read this one store.
+that uses them; :func:`fc.registry.default_store` collects them all (this module imports none of
+them). The MAVLink PARAM protocol, the docs (``python -m fc.registry`` prints the table) and the
+controllers all read this one store.
 
 Names follow PX4 where PX4 has the same quantity (MIS_TAKEOFF_ALT, MPC_*, COM_*), are at most 16
 characters (the PARAM_VALUE limit), and every value is REAL32 on the wire.
@@ -110,34 +111,3 @@ class ParamStore:
 
     def as_dict(self) -> dict[str, float]:
         return dict(self._values)
-
-
-def all_param_defs() -> list[ParamDef]:
-    """Every parameter of the fc, in registry order (estimation, control, commander/navigation)."""
-    from fc.estimation import PARAMS as est
-    from fc.control import PARAMS as ctl
-
-    defs = list(est) + list(ctl)
-    try:
-        from fc.nav_params import PARAMS as nav  # commander / navigator / failsafes
-        defs += list(nav)
-    except ImportError:  # pragma: no cover - during bring-up only
-        pass
-    return defs
-
-
-def default_store() -> ParamStore:
-    return ParamStore(all_param_defs())
-
-
-def markdown_table(store: ParamStore | None = None) -> str:
-    store = store or default_store()
-    rows = ["| name | default | min | max | unit | meaning |", "|---|---|---|---|---|---|"]
-    for n in store.names():
-        d = store.definition(n)
-        rows.append(f"| `{n}` | {d.default:g} | {d.min:g} | {d.max:g} | {d.unit} | {d.doc} |")
-    return "\n".join(rows)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    print(markdown_table())

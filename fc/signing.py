@@ -202,10 +202,7 @@ class SignedEndpoint:
 
     def sockaddr(self) -> tuple[str, int]:
         ep = self.endpoint
-        return ep.sockaddr() if hasattr(ep, "sockaddr") else (ep[0], int(ep[1]))
-
-    def __getattr__(self, name):
-        return getattr(self.endpoint, name)
+        return (ep[0], int(ep[1])) if isinstance(ep, tuple) and len(ep) == 2 else ep.sockaddr()
 
     def __str__(self) -> str:
         s = self.signing

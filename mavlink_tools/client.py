@@ -16,7 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported
 
 from pymavlink import mavutil  # noqa: E402
 
-from fc.commander import MODES, parse_mode_name  # noqa: E402
+from fc.modes import MODES, parse_mode_name  # noqa: E402
 from fc.mission import MissionItem  # noqa: E402
 
 ML = mavutil.mavlink

@@ -18,8 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from mavlink_tools.client import ML, Vehicle, VehicleError
 from mavlink_tools.launch import SitlStack, repo_root, spare_cpu
 
@@ -93,6 +91,8 @@ def _alt(v: Vehicle) -> float:
 
 
 def summarize(out: Path, flight: dict, wall_s: float, say) -> int:
+    import numpy as np
+
     from mavlink_tools.logs import latest_log, load_flight, load_truth_csv
     from mavlink_tools.plot import plot_flight
     from mavlink_tools.report import write_report
@@ -135,7 +135,19 @@ def summarize(out: Path, flight: dict, wall_s: float, say) -> int:
     return 0 if ok else 1
 
 
+INTERRUPTED = "interrupted: every process stopped"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Ctrl-C anywhere (flying, stopping, drawing the figures) ends with one line and status 130."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     ap = argparse.ArgumentParser(prog="make demo", description="the paper's flight over MAVLink SITL")
     ap.add_argument("--out", default=str(ROOT / "out" / "demo"))
     ap.add_argument("--speed", type=float, default=0.0, help="0 = lockstep as fast as possible")
@@ -163,9 +175,6 @@ def main(argv: list[str] | None = None) -> int:
                 f"fc --sitl serving udp:127.0.0.1:{stack.gcs_port} ({where})")
             flight = fly(stack, args.duration, say)
             wall = time.monotonic() - t0
-    except KeyboardInterrupt:
-        print("interrupted: every process stopped", file=sys.stderr)
-        return 130
     except (VehicleError, RuntimeError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
         return 1
@@ -173,4 +182,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # between main() returning and exit
+        print(INTERRUPTED, file=sys.stderr)
+        sys.exit(130)

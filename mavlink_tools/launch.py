@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,6 +134,20 @@ class SitlStack:
             return None
 
     def stop(self, grace_s: float = 3.0) -> None:
+        """SIGTERM every process started (by PID, its whole session), SIGKILL after ``grace_s``.
+        A Ctrl-C meanwhile is held until every process is gone (then raised)."""
+        held = []
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, lambda *_: held.append(1)) if main else None
+        try:
+            self._stop(grace_s)
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
+        if held:
+            raise KeyboardInterrupt
+
+    def _stop(self, grace_s: float) -> None:
         for p in reversed(self.procs):
             if p.poll() is None:
                 try:

@@ -1,9 +1,13 @@
-"""In-process closed loop: the simulator's World and the very same FlightCore the daemon runs,
-stepped at the scenario rate with no I/O. Used by tests, the benchmark and the figures.
+"""In-process closed loop: the simulator's World and the very same FlightStack the daemon runs
+(estimator, commander, controller), stepped at the scenario rate with no I/O. Used by tests, the
+benchmark, the figures and campaigns.
 
-The flight is scripted by the scenario: the vehicle is armed once the estimator has converged,
-idles on the ground until the first ``[[setpoint]]``, then flies the setpoints (position steps in
-NED; the fc's reference generator smooths them), as the SITL demo does through offboard mode.
+The flight is scripted by the scenario's ``[[setpoint]]`` list, flown as a ground station flies
+offboard through the commander (:class:`OffboardScript`, what `make demo` does over MAVLink): at the
+first setpoint's time (or as soon as the vehicle is armable, if later) it streams position
+setpoints at 20 Hz (MAVSDK's rate), switches to OFFBOARD and arms; the commander takes off when
+the setpoint is above the vehicle. GPS fixes reach the fc before the sample of the same time,
+as sim-bridge sends them.
 """
 from __future__ import annotations
 
@@ -13,16 +17,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fc.airframe import Vehicle
-from fc.core import FlightCore
+from fc.control import CONTROLLER_IDS as CONTROLLERS
 from fc.flightlog import TraceRecorder
-from fc.messages import Setpoint
-from fc.params import ParamStore, default_store
+from fc.modes import ACCEPTED, MODES
+from fc.params import ParamStore
+from fc.registry import default_store
+from fc.stack import FlightStack
 from sim_bridge.scenario import Scenario
 from sim_bridge.world import World
 
-CONTROLLERS = {"asmc": 0, "pid": 1}
-
-OFFBOARD_MODE = 6 << 16  # PX4 custom_mode of OFFBOARD, logged as the in-process flight's mode
+SETPOINT_PERIOD_US = 50_000  # offboard setpoints at 20 Hz (MAVSDK)
+FRAME_LOCAL_NED = 1
+POS_YAW_MASK = 0b100111111000  # type_mask: position + yaw (MAVSDK's set_position_ned: 2552)
+POS_MASK = POS_YAW_MASK | 0b10000000000  # position only: yaw ignored (heading held)
 TRUTH_KEYS = ("t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r", "mass",
               "w1", "w2", "w3", "w4")
 
@@ -45,6 +52,43 @@ class Trace:
         return self.steps / self.wall_s if self.wall_s > 0 else 0.0
 
 
+class OffboardScript:
+    """A scripted ground station flying a scenario's setpoints in OFFBOARD through the commander's
+    public API (the same calls fc/links/gcs makes for SET_POSITION_TARGET_LOCAL_NED, DO_SET_MODE,
+    ARM_DISARM)."""
+
+    def __init__(self, commander, setpoints):
+        self.c = commander
+        self.sps = sorted(setpoints, key=lambda s: s.t)
+        self.k = -1  # index of the setpoint in force
+        self.next_us = 0
+        self.started = False
+
+    def update(self, now_us: int) -> None:
+        sps = self.sps
+        t_s = now_us * 1e-6
+        k = self.k
+        while k + 1 < len(sps) and sps[k + 1].t <= t_s:
+            k += 1
+        if k < 0:
+            return
+        changed = k != self.k
+        self.k = k
+        c = self.c
+        if not self.started and not c.armable:
+            return  # wait until the vehicle can arm (setpoints then start at once)
+        if changed or now_us >= self.next_us:
+            s = sps[k]
+            yaw = s.yaw_rad
+            c.offboard_setpoint(now_us, FRAME_LOCAL_NED, POS_YAW_MASK if yaw == yaw else POS_MASK,
+                                s.x, s.y, s.z, 0.0, 0.0, 0.0, yaw, 0.0)
+            self.next_us = now_us + SETPOINT_PERIOD_US
+        if not self.started:
+            main, sub = MODES["OFFBOARD"]
+            if c.set_mode(main, sub, now_us)[0] == ACCEPTED and c.arm(now_us)[0] == ACCEPTED:
+                self.started = True
+
+
 def make_store(scenario: Scenario, controller: str, overrides: dict | None = None) -> ParamStore:
     store = default_store()
     store.set("FC_CTRL", CONTROLLERS[controller])
@@ -64,33 +108,23 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
     world = World(scenario)
     store = make_store(scenario, controller, params)
     vehicle = believed or Vehicle(geometry=scenario.vehicle.geometry)
-    core = FlightCore(vehicle, store)
-    dt_us = int(round(1e6 / scenario.rate_hz))
+    stack = FlightStack(vehicle, store, clock=lambda: world.time_us * 1e-6)
+    core, c = stack.core, stack.commander
+    pilot = OffboardScript(c, scenario.setpoints)
     n_steps = int(round((duration_s if duration_s is not None else scenario.duration_s) * scenario.rate_hz))
-    sps = sorted(scenario.setpoints, key=lambda s: s.t)
-    sp = Setpoint(idle=True)
-    next_sp = 0
     rec = TraceRecorder()
     truth_rows: list = []
-    armed = False
     sample = world.first_sample()
     t0 = time.perf_counter()
     for _ in range(n_steps):
-        est = core.estimate(sample)
         gps = world.gps_due()
         if gps is not None:
-            core.update_gps(gps)
-        t_s = sample.time_us * 1e-6
-        if not armed and est.converged:
-            armed = True
-        while next_sp < len(sps) and sps[next_sp].t <= t_s:
-            s = sps[next_sp]
-            sp = Setpoint(x=s.x, y=s.y, z=s.z, yaw=s.yaw_rad)
-            next_sp += 1
-        cmd = core.control(sp, armed)
+            stack.gps(gps)
+        cmd = stack.step(sample)
         if record:
-            rec.log_step(core, OFFBOARD_MODE, armed, sample.time_us)
+            rec.log_step(core, c.custom_mode, c.armed, sample.time_us)
             truth_rows.append(world.truth_row())
+        pilot.update(sample.time_us)
         sample = world.step(cmd.u, cmd.gripper)
     wall = time.perf_counter() - t0
     tr = Trace(scenario=name, controller=controller, steps=n_steps, wall_s=wall)

@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fc.airframe import G, Vehicle  # noqa: E402
 from fc.commander import Commander  # noqa: E402
-from fc.messages import GpsSample, StateEstimate, Wrench  # noqa: E402
+from fc.messages import (ControllerStatus, EstimatorStatus, GpsSample, SensorSample, StateEstimate,  # noqa: E402
+                         Wrench)
 from fc.mission import LocalFrame  # noqa: E402
 from fc.nav_params import PARAMS as NAV_PARAMS  # noqa: E402
 from fc.params import ParamDef, ParamStore  # noqa: E402
@@ -40,21 +41,19 @@ def make_store() -> ParamStore:
     return ParamStore(list(NAV_PARAMS) + EXTRA_PARAMS)
 
 
-class _Estimator:  # the attributes origin_of() reads from fc.estimation.Estimator
-    def __init__(self):
-        self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m = LAT0, LON0, ALT0
-
-
 class KinematicCore:
-    """Duck-typed FlightCore: .est, .estimator (origin), .gps, .healthy, .mass_hat, .vehicle and
-    .wrench (thrust: hover in the air, 20 % of hover once the ground carries the weight, as the
-    real controller's thrust falls at touchdown; the land detector needs it)."""
+    """A stand-in for FlightCore behind the commander's and the link's typed doors
+    (fc.commander.VehicleCore, fc.links.gcs.Telemetry): .est, .sample, .gps, .vehicle,
+    controller_status() (thrust: hover in the air, 20 % of hover once the ground carries the
+    weight, as the real controller's thrust falls at touchdown; the land detector needs it) and
+    estimator_status() (origin; health from the ``healthy`` dict, which tests edit: a missing key
+    follows the estimate's validity)."""
 
     def __init__(self, store, mass: float = 0.486, payload_kg: float = 0.0, tau_mass_s: float = 1.5,
                  valid_after_s: float = 0.0):
         self.store = store
         self.est = StateEstimate()
-        self.estimator = _Estimator()
+        self.sample = SensorSample(az=-G, fields_updated=0b111111)
         self.frame = LocalFrame(LAT0, LON0, ALT0)
         self.gps = GpsSample(lat_deg=LAT0, lon_deg=LON0, alt_m=ALT0, eph_m=0.5, epv_m=0.8)
         self.healthy = {"gyro": True, "accel": True, "mag": True, "baro": True, "gps": True}
@@ -68,13 +67,34 @@ class KinematicCore:
         self.t_us = 0
         self.vehicle = Vehicle(mass=mass)
         self.wrench = Wrench()
-        self.airborne = True  # set by the commander (mass adaptation gate)
+        self._ctl = ControllerStatus(thrust_max_n=self.vehicle.thrust_max, has_mass_estimate=True)
+        self._est_status = EstimatorStatus(origin=(LAT0, LON0, ALT0))
+
+    def controller_status(self) -> ControllerStatus:
+        st = self._ctl
+        st.thrust_n = st.demand_n = self.wrench.thrust
+        st.mass_hat = self.mass_hat
+        return st
+
+    def estimator_status(self) -> EstimatorStatus:
+        s = self._est_status
+        e = self.est
+        h = self.healthy
+        s.gyro_ok = h.get("gyro", e.attitude_valid)
+        s.accel_ok = h.get("accel", e.attitude_valid)
+        s.mag_ok = h.get("mag", e.attitude_valid)
+        s.baro_ok = h.get("baro", e.alt_valid)
+        s.gps_ok = h.get("gps", e.pos_valid)
+        return s
 
     def step(self, now_us: int, sp, armed: bool, gripper: float) -> StateEstimate:
         e = self.est
         dt = 0.0 if self.t_us == 0 else (now_us - self.t_us) * 1e-6
         self.t_us = now_us
         e.time_us = now_us
+        smp = self.sample  # an IMU sample that is never bit-identical to the last (not frozen)
+        smp.time_us = now_us
+        smp.ax = 1e-6 * ((now_us // 1000) % 97)
         ok = now_us >= self.valid_after_us
         e.attitude_valid = e.alt_valid = e.pos_valid = e.converged = ok
         if gripper > 0 and self.payload > 0:  # release

@@ -12,9 +12,10 @@ import pytest
 
 from bench import metrics
 from fc.core import FlightCore
+
 from fc.airframe import Vehicle
-from fc.messages import Setpoint
-from fc.params import default_store
+from fc.messages import ControlMode, Setpoint
+from fc.registry import default_store
 from sim_bridge.inprocess import run
 from sim_bridge.scenario import load_scenario
 
@@ -118,7 +119,7 @@ def test_nonfinite_or_absurd_sensor_values_never_reach_the_motors(bad):
         gps = world.gps_due()
         if gps is not None:
             core.update_gps(gps)
-        cmd = core.control(sp, armed=est.converged or k > 400)
+        cmd = core.control(sp, ControlMode(armed=est.converged or k > 400))
         assert all(math.isfinite(u) and 0.0 <= u <= 1.0 for u in cmd.u), (k, cmd.u)
         sample = world.step(cmd.u, 0.0)
     assert abs(-world.truth.z - 1.0) < 0.2, "the vehicle did not keep flying through poisoned samples"

@@ -45,7 +45,7 @@ def assert_landed_safely(r: Rig, t0: float, max_tilt_deg: float = 15.0, max_dist
 
 
 def test_parameters_have_px4_names_and_defaults():
-    from fc.params import default_store
+    from fc.registry import default_store
 
     s = default_store()
     assert s.get("NAV_DLL_ACT") == 0 and s.get("COM_DL_LOSS_T") == 10.0  # PX4: off, 10 s

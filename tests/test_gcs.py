@@ -470,7 +470,7 @@ def test_mission_clear_set_current_fence_rally(bench):
 
 
 def test_mission_upload_retries_then_gives_up(bench, monkeypatch):
-    import fc.links.gcs as G
+    import fc.links.gcs.mission as G
 
     monkeypatch.setattr(G, "UPLOAD_RETRY_S", 0.05)
     monkeypatch.setattr(G, "UPLOAD_RETRIES", 3)
@@ -692,6 +692,26 @@ def test_sitl_mavproxy_stdin_session(sitl, tmp_path):
 
 
 def _param_names():
-    from fc.params import default_store
+    from fc.registry import default_store
 
     return default_store().names()
+
+
+def test_unknown_gps_accuracy_and_a_nonfinite_heading_do_not_stop_the_streams(bench):
+    """HIL_GPS eph/epv 65535 (unknown) reach the fc as NaN; a non-finite yaw estimate can happen on
+    a bad run. GPS_RAW_INT then says 'unknown' (65535) and VFR_HUD / GLOBAL_POSITION_INT a heading
+    of 0, and every other stream of the same tick still goes out on time (the builders once raised
+    on int(NaN) and took the rest of the tick with them)."""
+    g = bench.h.core.gps
+    g.eph_m = g.epv_m = math.nan
+    g.vn = math.nan  # no course over ground either
+    bench.h.core.est.yaw = math.inf
+    msgs = bench.run(1.0)
+    gps = [m for m in msgs if m.get_type() == "GPS_RAW_INT"]
+    hud = [m for m in msgs if m.get_type() == "VFR_HUD"]
+    assert len(gps) >= 4 and len(hud) >= 3
+    assert all(m.eph == 65535 and m.epv == 65535 and m.cog == 65535 for m in gps)
+    assert all(m.heading == 0 for m in hud)
+    assert sum(m.get_type() == "ATTITUDE" for m in msgs) >= 25  # 30 Hz, none lost
+    assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in msgs) >= 25
+    assert bench.h.gcs.stats["tx_errors"] == 0

@@ -19,6 +19,7 @@ pytestmark = pytest.mark.timeout(120)
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_NAV_LAND = 21
 
 
 # -- raw MAVLink over UDP, for the fake peers --------------------------------------------------
@@ -591,3 +592,37 @@ def test_fc_waits_for_simulator_and_stops_cleanly(procs, free_udp_port):
     fc.send_signal(signal.SIGINT)
     assert fc.wait(5) == 0
     _no_traceback(fc)
+
+
+def test_parameter_set_in_flight_is_logged_and_the_next_flight_log_is_whole(sitl, tmp_path):
+    """A PARAM_SET during a logged flight goes into that flight's ULog (as a changed parameter) and
+    the next flight's file starts with the new value; both files read back whole. (fc/daemon.py
+    once called log_param with its arguments swapped: the change was never logged and the bad
+    entry broke every record of the next flight's file.)"""
+    from pyulog import ULog
+
+    logs = tmp_path / "logs"
+    s = sitl(duration=60.0, speed=4.0, fc_args=["--log-dir", str(logs)])
+    c = s.gcs
+    _arm_and_takeoff(s, 1.0)
+    assert c.recv_match("EXTENDED_SYS_STATE", 10.0, lambda m: m.landed_state == 2) is not None
+    c.mav.param_set_send(1, 1, b"MPC_LAND_SPEED", 0.55, 9)
+    echo = c.recv_match("PARAM_VALUE", 3.0, lambda m: m.param_id.rstrip("\x00") == "MPC_LAND_SPEED")
+    assert echo is not None and echo.param_value == pytest.approx(0.55)
+    ack = c.command_long(MAV_CMD_NAV_LAND, timeout=2.0)
+    assert ack is not None and ack.result == 0
+    assert c.recv_match("HEARTBEAT", 30.0, lambda m: m.get_srcComponent() == 1 and not m.base_mode & 128), \
+        "never disarmed after landing\n" + s.describe()
+    _arm_and_takeoff(s, 1.0)  # the second flight
+    assert c.recv_match("EXTENDED_SYS_STATE", 10.0, lambda m: m.landed_state == 2) is not None
+    c.drain(1.0)
+    _stop_fc(s)
+    files = sorted(logs.glob("*.ulg"))
+    assert len(files) == 2, files
+    first, second = (ULog(str(f)) for f in files)
+    assert ("MPC_LAND_SPEED", pytest.approx(0.55)) in [(n, v) for _, n, v in first.changed_parameters]
+    assert first.initial_parameters["MPC_LAND_SPEED"] == pytest.approx(0.4)
+    assert second.initial_parameters["MPC_LAND_SPEED"] == pytest.approx(0.55)
+    for u in (first, second):
+        d = u.get_dataset(u.data_list[0].name).data
+        assert len(d["timestamp"]) > 500 and (d["armed"] > 0).any()

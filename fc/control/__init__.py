@@ -8,9 +8,11 @@ Public API::
     AsmcController(vehicle, store)           .update(est, ref, dt) -> Wrench, .mass_hat, .reset(est)
     PidController(vehicle, store)            same interface (mass_hat = nominal mass)
     Mixer(vehicle)                           .mix(wrench, u_out) -> bool (saturated)
-    make_controller(vehicle, store)          the controller FC_CTRL selects (0 ASMC, 1 PID)
+    Controller, MixerFeedback                the one controller interface (fc.control.base)
+    CONTROLLERS                              FC_CTRL value -> (name, factory)
+    make_controller(vehicle, store)          the controller FC_CTRL selects
     ControlChain(vehicle, store)             refgen -> controller -> mixer with idle / arming /
-                                             FC_CTRL hand-over handled: .control(sp, est, dt, armed)
+                                             FC_CTRL hand-over handled: .control(sp, est, dt, armed, adapt)
 """
 from __future__ import annotations
 
@@ -20,7 +22,8 @@ from ._tunable import PARAMS_COMMON, wrap_pi
 from .altitude import PARAMS as _P_ALT, AltitudeAsmc, ned_to_up
 from .asmc import AsmcController
 from .attitude import PARAMS as _P_ATT, AttitudeSmc
-from .chain import PARAMS as _P_CHAIN, ControlChain
+from .base import Controller, MixerFeedback
+from .chain import CONTROLLER_IDS, CONTROLLERS, PARAMS as _P_CHAIN, ControlChain
 from .mixer import Mixer
 from .pid import PARAMS as _P_PID, PidController
 from .position import PARAMS as _P_POS, accel_to_attitude
@@ -30,13 +33,13 @@ PARAMS = list(_P_PID[:1]) + list(_P_ALT) + list(_P_ATT) + list(_P_POS) + list(_P
     + list(PARAMS_COMMON) + list(_P_CHAIN)
 
 
-def make_controller(vehicle: Vehicle, store):
-    """The controller FC_CTRL selects: 0 -> AsmcController, 1 -> PidController."""
-    return PidController(vehicle, store) if int(store.get("FC_CTRL")) == 1 else AsmcController(vehicle, store)
+def make_controller(vehicle: Vehicle, store) -> Controller:
+    """The controller FC_CTRL selects (:data:`CONTROLLERS`)."""
+    return CONTROLLERS.get(int(store.get("FC_CTRL")), CONTROLLERS[0])[1](vehicle, store)
 
 
 __all__ = [
     "PARAMS", "ReferenceGenerator", "AsmcController", "PidController", "Mixer", "make_controller",
-    "ControlChain", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "wrap_pi", "accel_to_attitude",
+    "ControlChain", "Controller", "MixerFeedback", "CONTROLLERS", "CONTROLLER_IDS", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "wrap_pi", "accel_to_attitude",
     "sqrt_controller",
 ]

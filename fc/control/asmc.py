@@ -22,6 +22,7 @@ from fc.messages import Reference, StateEstimate, Wrench
 
 from ._tunable import Tunable
 from .altitude import AltitudeAsmc
+from .base import MixerFeedback
 from .attitude import AttitudeSmc
 from .position import GZ_MIN
 
@@ -36,6 +37,7 @@ class AsmcController(Tunable):
     """Adaptive sliding-mode controller (the paper). See the module docstring."""
 
     name = "asmc"
+    has_mass_estimate = True
     _BIND = (
         ("MPC_XY_P", "kp_xy", 1.0, True),
         ("MPC_XY_VEL_P_ACC", "kv_xy", 1.0, True),
@@ -49,7 +51,7 @@ class AsmcController(Tunable):
         self.att = AttitudeSmc(vehicle, store)
         self._bind_params(store)
         self.wrench = Wrench(thrust=self.alt.m_hat * G)
-        self.omega_bar = 0.0  # sum s_i w_i of the last commanded rotor speeds (set by the caller)
+        self.feedback = MixerFeedback()  # the mixer's last result (ControlChain binds its mixer)
         self.input_fault = False
         self.tilt_limited = False
         self.acc_sp_x = self.acc_sp_y = 0.0
@@ -80,14 +82,6 @@ class AsmcController(Tunable):
     @adapt_enabled.setter
     def adapt_enabled(self, v: bool) -> None:
         self.alt.adapt_enabled = bool(v)
-
-    @property
-    def thrust_limited(self) -> bool:
-        return self.alt.thrust_limited
-
-    @thrust_limited.setter
-    def thrust_limited(self, v: bool) -> None:
-        self.alt.thrust_limited = bool(v)
 
     # -- logs -----------------------------------------------------------------------------------
     @property
@@ -144,6 +138,8 @@ class AsmcController(Tunable):
         # 1. altitude (z up inside AltitudeAsmc: z_up = -z_ned)
         cc = _cos(roll) * _cos(pitch)
         alt = self.alt
+        fb = self.feedback
+        alt.thrust_limited = fb.thrust_cut  # the previous step's mixer result (anti-windup)
         u1 = alt.update(-z, -vz, -ref.z, -ref.vz, -ref.az, cc, dt)
         # 2. horizontal loop (NED)
         kp = self.kp_xy
@@ -182,7 +178,7 @@ class AsmcController(Tunable):
         self.pitch_c = pitch_c
         # 3. attitude SMC
         att = self.att
-        att.update(est, roll_c, pitch_c, ref.yaw, ref.yaw_rate, ref.yaw_acc, self.omega_bar, dt)
+        att.update(est, roll_c, pitch_c, ref.yaw, ref.yaw_rate, ref.yaw_acc, fb.omega_bar, dt)
         w = self.wrench
         w.thrust = u1
         w.tx = att.tx

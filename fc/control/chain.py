@@ -1,21 +1,25 @@
 """The control path in one object: reference generator -> controller -> mixer.
 
-:class:`ControlChain` is what ``fc.core`` can call once per sample. It owns the conventions that
+:class:`ControlChain` is what ``fc.core`` calls once per sample. It owns the conventions that
 otherwise every host would have to repeat:
 
 * disarmed: motors 0, everything reset (m_hat back to ASMC_M0);
 * armed with ``Setpoint.idle`` (on the ground, landed): motors at MOT_SPIN_ARM, the reference and
   the controller are held at the current state (keeping the learnt m_hat): no step at take-off;
 * flying: ``ref = refgen.update(sp, est, dt)``; ``wrench = ctrl.update(est, ref, dt)``;
-  ``mixer.mix(wrench, u)``; the mixer's feedback (collective cut, Omega_bar, axis cuts) goes back
-  to the controller for the next step (anti-windup, gyroscopic term);
+  ``mixer.mix(wrench, u)``; the controller reads the mixer's result (collective cut, Omega_bar,
+  axis cuts) through its ``feedback`` for the next step (anti-windup, gyroscopic term);
 * FC_CTRL changes: applied at once on the ground; in flight with a bumpless hand-over (the new
   controller starts from the current state with the old controller's thrust);
-* ``adapt_enabled`` of the ASMC follows the ``airborne`` argument (the core's land detector).
+* ``adapt_enabled`` of the controller follows the ``adapt`` argument (the commander's land detector).
+
+Controllers are built from :data:`CONTROLLERS` (FC_CTRL value -> name, factory) and used only
+through :class:`fc.control.base.Controller`: the chain never asks which one it has.
 """
 from __future__ import annotations
 
 import weakref
+from typing import Callable
 
 from fc.airframe import Vehicle
 from fc.messages import Setpoint, StateEstimate
@@ -23,6 +27,7 @@ from fc.params import ParamDef
 
 from ._tunable import _listener
 from .asmc import AsmcController
+from .base import Controller
 from .mixer import Mixer
 from .pid import PidController
 from .refgen import ReferenceGenerator
@@ -31,6 +36,14 @@ PARAMS = [
     ParamDef("MOT_SPIN_ARM", 0.1, 0.0, 0.3, "", "motor command while armed on the ground (idle), 0..1"),
 ]
 
+# FC_CTRL value -> (name, factory(vehicle, store)); the bench, the in-process runner and campaigns
+# name controllers by these names
+CONTROLLERS: dict[int, tuple[str, Callable[..., Controller]]] = {
+    0: ("asmc", AsmcController),
+    1: ("pid", PidController),
+}
+CONTROLLER_IDS = {name: k for k, (name, _) in CONTROLLERS.items()}
+
 
 class ControlChain:
     def __init__(self, vehicle: Vehicle, store):
@@ -38,23 +51,33 @@ class ControlChain:
         self.store = store
         self.refgen = ReferenceGenerator(store)
         self.mixer = Mixer(vehicle)
-        self.asmc = AsmcController(vehicle, store)
-        self.pid = PidController(vehicle, store)
-        self.ctrl = self.pid if int(store.get("FC_CTRL")) == 1 else self.asmc
+        self._built: dict[int, Controller] = {}
+        self.ctrl: Controller = self._controller(store.get("FC_CTRL"))
         self.ref = self.refgen.ref
         self.wrench = self.mixer.achieved  # what the motors are asked to produce (after the mixer)
         self.u = [0.0, 0.0, 0.0, 0.0]
         self.saturated = False
         self.flying = False  # True while the controller is in the loop (armed, not idle)
-        self._spin_arm = store.get("MOT_SPIN_ARM") if "MOT_SPIN_ARM" in store else 0.1
+        self._spin_arm = store.get("MOT_SPIN_ARM")
         self._want = self.ctrl
         store.subscribe(_listener(weakref.ref(self)))  # weak: a dropped chain is not kept alive
+
+    def _controller(self, value: float) -> Controller:
+        """The controller of FC_CTRL ``value``, built on first use (unknown values: the ASMC)."""
+        k = int(value)
+        if k not in CONTROLLERS:
+            k = 0
+        c = self._built.get(k)
+        if c is None:
+            c = self._built[k] = CONTROLLERS[k][1](self.vehicle, self.store)
+            c.feedback = self.mixer
+        return c
 
     def _on_param(self, name: str, value: float) -> None:
         if name == "MOT_SPIN_ARM":
             self._spin_arm = value
         elif name == "FC_CTRL":
-            self._want = self.pid if int(value) == 1 else self.asmc
+            self._want = self._controller(value)
 
     def _select(self, est: StateEstimate, in_flight: bool) -> None:
         want = self._want
@@ -68,7 +91,7 @@ class ControlChain:
         self.ctrl = want
 
     def control(self, sp: Setpoint, est: StateEstimate, dt: float, armed: bool,
-                airborne: bool = True) -> list:
+                adapt: bool = True) -> list:
         """One control step. Returns the reused motor list ``u`` (0..1, never NaN)."""
         u = self.u
         if not armed or sp.idle:
@@ -86,17 +109,8 @@ class ControlChain:
             self._select(est, True)
         ctrl = self.ctrl
         ref = self.refgen.update(sp, est, dt)
-        mixer = self.mixer
-        if ctrl is self.asmc:
-            alt = ctrl.alt
-            alt.adapt_enabled = airborne
-            alt.thrust_limited = mixer.thrust_cut  # the previous step's mixer feedback
-            wr = ctrl.update(est, ref, dt)
-        else:
-            ctrl.mix_rp_cut = mixer.rp_cut
-            ctrl.mix_yaw_cut = mixer.yaw_cut
-            wr = ctrl.update(est, ref, dt)
-        self.saturated = mixer.mix(wr, u)
-        ctrl.omega_bar = mixer.omega_bar
+        ctrl.adapt_enabled = adapt
+        wr = ctrl.update(est, ref, dt)
+        self.saturated = self.mixer.mix(wr, u)
         self.flying = True
         return u

@@ -21,7 +21,7 @@ Structure and default gains are PX4's multicopter position / attitude / rate con
 * Anti-windup: vertical integrator frozen while the thrust is at a limit in the error's direction
   and bounded by g; horizontal integrators use PX4's tracking anti-windup (gain 2 / P_acc) against
   the tilt limit; rate integrators use PX4's i-factor, the MC_*R_INT_LIM bounds, and freeze while
-  the mixer reports a cut on that axis group (``mix_rp_cut`` / ``mix_yaw_cut``, set by the caller).
+  the mixer reports a cut on that axis group (``feedback.rp_cut`` / ``feedback.yaw_cut``: the chain's mixer).
 * Bumpless MPC_THR_HOVER changes: the vertical integrator absorbs the change of m_nom (as PX4 does
   when its hover thrust estimate moves), so the thrust does not step.
 """
@@ -34,6 +34,7 @@ from fc.messages import Reference, StateEstimate, Wrench
 from fc.params import ParamDef
 
 from ._tunable import TWO_PI, Tunable
+from .base import MixerFeedback
 from .mixer import Mixer
 
 _sqrt = math.sqrt
@@ -83,6 +84,7 @@ class PidController(Tunable):
     """PX4-style cascade. ``update(est, ref, dt) -> Wrench``, ``mass_hat`` (nominal), ``reset``."""
 
     name = "pid"
+    has_mass_estimate = False
     # interface parity with the ASMC for loggers (no sliding surfaces, no adaptation here)
     s_z = s_roll = s_pitch = s_yaw = 0.0
     dm_hat = 0.0
@@ -132,11 +134,8 @@ class PidController(Tunable):
         self.m_nom = vehicle.mass
         self._bind_params(store)
         self.wrench = Wrench()
-        self.omega_bar = 0.0  # unused (interface parity with the ASMC)
-        self.adapt_enabled = False  # no estimator: interface parity
-        self.thrust_limited = False
-        self.mix_rp_cut = False
-        self.mix_yaw_cut = False
+        self.adapt_enabled = False  # no estimator: ignored
+        self.feedback = MixerFeedback()  # the mixer's last result (ControlChain binds its mixer)
         self.input_fault = False
         self._az_last = 0.0
         self.reset()
@@ -159,9 +158,9 @@ class PidController(Tunable):
     def mass_hat(self) -> float:
         return self.m_nom
 
-    def reset(self, est: StateEstimate | None = None, keep_mass: bool = True,
+    def reset(self, est: StateEstimate | None = None, keep_mass: bool = False,
               thrust: float | None = None) -> None:
-        """Integrators to zero (or, with ``thrust``, the vertical one such that U1 = thrust)."""
+        """``keep_mass`` has no effect (the mass is nominal). Integrators to zero (or, with ``thrust``, the vertical one such that U1 = thrust)."""
         self._snap_gains()
         self._running = False
         self.ix = self.iy = self.iz = 0.0
@@ -314,7 +313,7 @@ class PidController(Tunable):
         tn_r = self.rp_r * ep + self.ir - self.rd_r * self._dp
         tn_p = self.rp_p * eq + self.ip - self.rd_p * self._dq
         tn_y = self.rp_y * er + self.iyaw - self.rd_y * self._dr
-        if not self.mix_rp_cut:
+        if not self.feedback.rp_cut:
             f = ep / I_FACTOR_RATE
             f = 1.0 - f * f
             if f > 0.0:
@@ -327,7 +326,7 @@ class PidController(Tunable):
                 v = self.ip + f * self.ri_p * eq * dt
                 m = self.ilim_p
                 self.ip = m if v > m else (-m if v < -m else v)
-        if not self.mix_yaw_cut:
+        if not self.feedback.yaw_cut:
             f = er / I_FACTOR_RATE
             f = 1.0 - f * f
             if f > 0.0:

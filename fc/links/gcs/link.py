@@ -1,0 +1,123 @@
+"""One ground-station UDP socket (:class:`GcsLink`), the peers that talk to it (:class:`Peer`) and
+the receive-side limits (docs/ROBUSTNESS.md). No protocol logic here."""
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from fc import signing as SG
+from fc.ratelimit import TokenBucket
+
+MAX_PEERS = 16
+MAX_DATAGRAM = 2048  # bytes parsed per datagram (a MAVLink 2 frame is at most 280); larger: dropped
+POLL_MAX_DATAGRAMS = 64  # per poll() call, all sockets
+POLL_BUDGET_S = 0.001  # wall time per poll() call
+FLOOD_RATE = 400.0  # accepted messages per second and peer (token bucket) ...
+FLOOD_BURST = 800.0  # ... with this burst (a parameter download or mission upload fits)
+SOCKET_BUF = 1 << 20
+
+# kind -> (what the first STATUSTEXT says, counts as a communication error)
+RX_KINDS = {
+    "garbage": ("bytes that are not MAVLink", True),
+    "bad_crc": ("frame with a bad CRC", True),
+    "bad_length": ("frame with a wrong length", True),
+    "truncated": ("truncated frame", True),
+    "bad_header": ("frame with unknown incompatibility flags", True),
+    "unknown_id": ("unknown message id", True),
+    "oversize": ("datagram too large", True),
+    "flood": ("flood: messages over the rate limit dropped", True),
+    "unsigned": ("unsigned message on a signed link (ignored)", True),
+    "bad_signature": ("message with a bad signature", True),
+    "replay": ("replayed or old signed message", True),
+    "handler_error": ("message that could not be handled", True),
+    "mavlink1": ("MAVLink 1 frame (accepted)", False),
+    "foreign_target": ("message for another system (ignored)", False),
+}
+SIGNING_KINDS = ("unsigned", "bad_signature", "replay")
+FLOOD_KINDS = ("flood", "oversize")
+
+
+def sockaddr(ep) -> tuple[str, int]:
+    """(host, port) from a (host, port) tuple, an fc.links.hil.Endpoint or 'udp:HOST:PORT'."""
+    if isinstance(ep, str):
+        parts = ep.split(":")
+        return socket.gethostbyname(parts[-2]), int(parts[-1])
+    if isinstance(ep, tuple) and len(ep) == 2:
+        return socket.gethostbyname(ep[0]), int(ep[1])
+    return ep.sockaddr()  # hil.Endpoint, signing.SignedEndpoint
+
+
+@dataclass
+class Peer:
+    """A ground station heard on a link (its address; ids from its last message)."""
+
+    addr: tuple
+    last_rx: float = 0.0  # wall clock
+    sysid: int = 0
+    compid: int = 0
+    bucket: TokenBucket = field(default_factory=lambda: TokenBucket(FLOOD_RATE, FLOOD_BURST))
+    last_param_list: float = -1e9  # wall clock of its last PARAM_REQUEST_LIST
+
+
+class GcsLink:
+    """One UDP socket: its peers, its encoder (sequence numbers), its message intervals."""
+
+    def __init__(self, endpoint, sysid: int, compid: int, bind_host: str, index: int = 0,
+                 signing: SG.LinkSigning | None = None):
+        self.endpoint = sockaddr(endpoint)
+        self.index = index
+        self.sysid, self.compid = sysid, compid
+        self.signing = signing  # MAVLink 2 signing of this link (None: unsigned, the default)
+        self.parser = self.new_parser()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUF)
+            except OSError:
+                pass
+        self.sock.bind((bind_host, 0))
+        self.enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.peers: dict[tuple, Peer] = {}
+        self.interval_us: dict[int, int] = {}  # SET_MESSAGE_INTERVAL overrides (msg id -> us; -1 off)
+        self.next_due: dict[int, int] = {}  # msg id -> simulated time of its next send
+
+    def new_parser(self) -> mavlink.MAVLink:
+        p = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        p.robust_parsing = True  # no key here: signatures are checked by fc.signing
+        return p
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    @property
+    def signed(self) -> bool:
+        return self.signing is not None and self.signing.enabled
+
+    def peer(self, addr: tuple, now: float) -> Peer:
+        """The peer at ``addr`` (created, evicting the quietest beyond MAX_PEERS)."""
+        p = self.peers.get(addr)
+        if p is None:
+            if len(self.peers) >= MAX_PEERS:
+                oldest = min(self.peers.values(), key=lambda q: q.last_rx)
+                del self.peers[oldest.addr]
+            p = self.peers[addr] = Peer(addr)
+            p.bucket.t = now
+        p.last_rx = now
+        return p
+
+    def destinations(self) -> list[tuple]:
+        dests = [self.endpoint]
+        for a in self.peers:
+            if a != self.endpoint:
+                dests.append(a)
+        return dests
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
