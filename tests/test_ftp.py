@@ -265,6 +265,29 @@ def test_crc_of_a_file(tree):
     assert one(s, req(2, OP.CALC_FILE_CRC32, b"/log/none")).data[0] == ERR.FILE_NOT_FOUND
 
 
+def test_crc_of_a_big_file_is_spread_over_pump_calls(tmp_path):
+    data = random.Random(8).randbytes(300_000)
+    (tmp_path / "big.ulg").write_bytes(data)
+    vfs = VirtualFS()
+    vfs.add_dir("log", tmp_path)
+    s = FtpServer(vfs, crc_bytes_per_call=65536)
+    r = req(1, OP.CALC_FILE_CRC32, b"/log/big.ulg")
+    assert s.handle(r) == [] and s.busy  # 64 kB done, the rest later
+    assert s.handle(r) == []  # the client's retry while it works: nothing new
+    out, calls = [], 0
+    while s.busy:
+        out += s.pump(8)
+        calls += 1
+    assert calls == 4  # 300 kB in 64 kB steps after the first
+    (h,) = [decode_header(p) for p in out]
+    assert h.seq == 2 and h.opcode == OP.ACK and struct.unpack("<I", h.data)[0] == px4_crc_table(data)
+    assert s.handle(r) == out  # a retry after the answer: the same answer
+    s.handle(req(2, OP.CALC_FILE_CRC32, b"/log/big.ulg"))
+    assert s.busy
+    one(s, req(3, OP.NONE))  # the client moved on: the job is dropped
+    assert not s.busy
+
+
 def test_producers_are_called_at_open_and_a_failing_one_is_contained():
     calls = []
 

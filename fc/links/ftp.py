@@ -47,9 +47,11 @@ Behaviour follows PX4's ``mavlink_ftp.cpp`` where the spec is silent, with these
   value 0, no final xor (:func:`crc32_px4`).
 
 Cost: :meth:`FtpServer.handle` and :meth:`FtpServer.pump` do no work beyond what they return:
-``max_replies`` caps the packets of a call; a burst continues at the next ``pump``. Reads are
-``os.pread`` of at most 239 bytes from a descriptor opened at OpenFileRO (a local file system; call
-them from the GCS link's poll / tick, never from the control step itself).
+``max_replies`` caps the packets of a call; a burst continues at the next ``pump``; a CRC32 of a big
+file is computed ``crc_bytes_per_call`` (1 MiB, about 1 ms) at a time and answered when done. Reads
+are ``os.pread`` of at most 239 bytes from a descriptor opened at OpenFileRO (a local file system;
+call them from the GCS link's poll / tick, never from the control step itself). Measured: about
+44 us per burst packet including pymavlink's encoding (docs/GCS-SERVICES.md).
 """
 from __future__ import annotations
 
@@ -422,8 +424,11 @@ class FtpServer:
     """
 
     def __init__(self, vfs: VirtualFS, *, max_sessions: int = 4, session_timeout_s: float = 10.0,
-                 burst_chunk_bytes: int = 35_000, clock: Callable[[], float] = time.monotonic):
+                 burst_chunk_bytes: int = 35_000, crc_bytes_per_call: int = 1 << 20,
+                 clock: Callable[[], float] = time.monotonic):
         self.vfs = vfs
+        self.crc_bytes_per_call = max(65536, int(crc_bytes_per_call))
+        self._crc_job: _CrcJob | None = None
         self.max_sessions = max(1, int(max_sessions))
         self.session_timeout_s = float(session_timeout_s)
         self.burst_chunk_bytes = max(MAX_DATA, int(burst_chunk_bytes))
@@ -436,8 +441,8 @@ class FtpServer:
     # -- public --------------------------------------------------------------------------------
     @property
     def busy(self) -> bool:
-        """True while a burst has packets left to send (call :meth:`pump`)."""
-        return any(s.bursting for s in self.sessions.values())
+        """True while a burst has packets left to send or a CRC is being computed (call :meth:`pump`)."""
+        return self._crc_job is not None or any(s.bursting for s in self.sessions.values())
 
     def handle(self, payload: bytes, max_replies: int | None = None) -> list[bytes]:
         """Answer one request payload (FILE_TRANSFER_PROTOCOL.payload, any length)."""
@@ -454,6 +459,10 @@ class FtpServer:
         current burst chunk)."""
         out: list[bytes] = []
         self._expire()
+        if self._crc_job is not None and (max_replies is None or max_replies > 0):
+            done = self._crc_step(self._crc_job)
+            if done is not None:
+                out.append(done)
         for sid, s in list(self.sessions.items()):
             if s.bursting:
                 room = None if max_replies is None else max_replies - len(out)
@@ -468,6 +477,12 @@ class FtpServer:
         for s in self.sessions.values():
             s.file.close()
         self.sessions.clear()
+        self._cancel_crc()
+
+    def _cancel_crc(self) -> None:
+        if self._crc_job is not None:
+            self._crc_job.file.close()
+            self._crc_job = None
 
     close = reset
 
@@ -502,6 +517,11 @@ class FtpServer:
         self.stats["requests"] += 1
         self._expire()
         key = payload[:HEADER_LEN] + h.data
+        if self._crc_job is not None:
+            if key == self._crc_job.key:
+                self.stats["retransmissions"] += 1
+                return []  # still computing: the answer comes from pump()
+            self._cancel_crc()  # the client moved on
         if key == self._last_request and h.opcode not in _ALWAYS_EXECUTE and self._last_replies:
             self.stats["retransmissions"] += 1
             self.stats["replies"] += len(self._last_replies)
@@ -509,13 +529,13 @@ class FtpServer:
         if h.size > MAX_DATA:
             replies = [self._nak(h, ERR.INVALID_DATA_SIZE)]
         else:
-            replies = self._dispatch(h, max_replies)
+            replies = self._dispatch(h, max_replies, key)
         self._last_request = key
         self._last_replies = list(replies) if h.opcode not in _ALWAYS_EXECUTE else []
         self.stats["replies"] += len(replies)
         return replies
 
-    def _dispatch(self, h: FtpHeader, max_replies: int | None) -> list[bytes]:
+    def _dispatch(self, h: FtpHeader, max_replies: int | None, key: bytes = b"") -> list[bytes]:
         op = h.opcode
         try:
             if op == OP.NONE:
@@ -538,7 +558,7 @@ class FtpServer:
             if op == OP.BURST_READ_FILE:
                 return self._burst_start(h, max_replies)
             if op == OP.CALC_FILE_CRC32:
-                return [self._crc(h)]
+                return self._crc_start(h, key)
             if op == OP.WRITE_FILE:  # needs a write session, which never exists here
                 return [self._nak(h, ERR.INVALID_SESSION)]
             if op in _WRITE_OPS_WITH_PATH:
@@ -633,19 +653,45 @@ class FtpServer:
             out.append(encode_payload(seq, sid, OP.ACK, OP.BURST_READ_FILE, off, data, complete))
         return out
 
-    def _crc(self, h: FtpHeader) -> bytes:
-        f = self.vfs.open(self._path(h))
+    def _crc_start(self, h: FtpHeader, key: bytes) -> list[bytes]:
+        """CalcFileCRC32: at most ``crc_bytes_per_call`` bytes per call; a big file is finished by
+        :meth:`pump` (the reply is sent when done, so the loop never waits for a whole log)."""
+        job = _CrcJob(h, key, self.vfs.open(self._path(h)))
+        done = self._crc_step(job)
+        if done is None:
+            self._crc_job = job
+            return []
+        return [done]
+
+    def _crc_step(self, job: "_CrcJob") -> bytes | None:
+        """Advance a CRC job; the reply payload when finished (the job is then closed)."""
+        f = job.file
+        budget = self.crc_bytes_per_call
         try:
-            crc = 0
-            off = 0
-            while off < f.size:
-                chunk = f.read(off, 65536)
+            while job.off < f.size and budget > 0:
+                chunk = f.read(job.off, min(65536, budget))
                 if not chunk:
                     break
-                crc = crc32_px4(chunk, crc)
-                off += len(chunk)
+                job.crc = crc32_px4(chunk, job.crc)
+                job.off += len(chunk)
+                budget -= len(chunk)
         except OSError as exc:
-            raise FsError(ERR.FAIL_ERRNO, exc.errno or 0) from None
-        finally:
-            f.close()
-        return self._reply(h, struct.pack("<I", crc))
+            reply = self._nak(job.h, ERR.FAIL_ERRNO, exc.errno or 0)
+        else:
+            if job.off < f.size:
+                return None
+            reply = self._reply(job.h, struct.pack("<I", job.crc))
+        f.close()
+        if self._crc_job is job:
+            self._crc_job = None
+            self._last_request, self._last_replies = job.key, [reply]
+        return reply
+
+
+class _CrcJob:
+    __slots__ = ("h", "key", "file", "off", "crc")
+
+    def __init__(self, h: FtpHeader, key: bytes, file: _Opened):
+        self.h, self.key, self.file = h, key, file
+        self.off = 0
+        self.crc = 0
