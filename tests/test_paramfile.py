@@ -11,7 +11,6 @@ import sys
 import textwrap
 import time
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest

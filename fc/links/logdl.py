@@ -33,7 +33,6 @@ from __future__ import annotations
 import calendar
 import os
 import re
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
