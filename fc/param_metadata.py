@@ -306,3 +306,16 @@ class ComponentMetadata:
     def message(self, time_boot_ms: int) -> MAVLink_component_metadata_message:
         """COMPONENT_METADATA, the answer to REQUEST_MESSAGE (512) p1 = 397 (ACK it ACCEPTED first)."""
         return MAVLink_component_metadata_message(time_boot_ms, self.file_crc, self.uri)
+
+    def packed(self, mav: "_mavlink.MAVLink", time_boot_ms: int) -> bytes:
+        """The whole COMPONENT_METADATA frame as ``mav`` (the link's encoder: ids, sequence, signing)
+        would send it."""
+        return self.message(time_boot_ms).pack(mav)
+
+    def request_message(self, param1: float, time_boot_ms: int) -> MAVLink_component_metadata_message | None:
+        """For a REQUEST_MESSAGE dispatch entry: the message if ``param1`` asks for 397, else None."""
+        try:
+            wanted = int(param1) == MSG_ID_COMPONENT_METADATA and float(param1) == MSG_ID_COMPONENT_METADATA
+        except (TypeError, ValueError, OverflowError):
+            return None
+        return self.message(time_boot_ms) if wanted else None

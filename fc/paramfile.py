@@ -265,7 +265,9 @@ class ParamSaver:
         self.store = store
         self.path = Path(path) if path is not None else None
         self.debounce_s = float(debounce_s)
-        self.int_names = set(int_names)
+        # INT32 parameters are written as integers: the names given, and any ParamDef typed INT32
+        self.int_names = set(int_names) | {
+            n for n in store.names() if str(getattr(store.definition(n), "type", "")).upper() in ("INT32", "6")}
         self.persisted: dict[str, float] = dict(loaded.applied) if loaded else {}
         self.extra: dict[str, Any] = dict(loaded.unknown) if loaded else {}
         self.writes = 0

@@ -147,6 +147,17 @@ def test_component_metadata_frame_bytes_and_round_trip():
         MAVLink_component_metadata_message(0, 0, "x" * 100)  # no room for the terminating zero
 
 
+def test_request_message_helpers():
+    meta = ComponentMetadata(all_param_defs())
+    enc = mavlink.MAVLink(None, srcSystem=3, srcComponent=1)
+    m = meta.request_message(397.0, 42)
+    assert m is not None and (m.time_boot_ms, m.file_crc) == (42, meta.file_crc)
+    for p1 in (148.0, 397.5, float("nan"), float("inf")):
+        assert meta.request_message(p1, 0) is None
+    frame = meta.packed(enc, 7)
+    assert frame[5] == 3 and frame[7] == 397 & 0xFF and meta.uri.encode() in frame
+
+
 def test_mavsdk_component_metadata_reads_the_parameters_over_ftp(tmp_path):
     meta = ComponentMetadata(all_param_defs())
     vfs = VirtualFS()

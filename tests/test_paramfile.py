@@ -290,3 +290,21 @@ def test_a_value_survives_a_restart_and_a_kill(tmp_path):
                        text=True, timeout=60)
     assert b.stdout.strip() == "0.0625", b.stderr
     assert default_store()["ASMC_GAMMA"] != 0.0625
+
+
+def test_int32_parameters_are_written_as_integers(tmp_path):
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True, slots=True)
+    class TypedParamDef(ParamDef):  # the registry once it has types (issue 11)
+        type: str = "FLOAT"
+
+    store = ParamStore([TypedParamDef("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "airframe", type="INT32"),
+                        ParamDef("MIS_TAKEOFF_ALT", 1.0, 0.2, 50.0, "m", "take-off altitude")])
+    p = tmp_path / "fc-params-0.toml"
+    saver = ParamSaver(store, p).start()
+    store.set("SYS_AUTOSTART", 5001)
+    store.set("MIS_TAKEOFF_ALT", 3.0)
+    saver.close()
+    text = p.read_text()
+    assert "SYS_AUTOSTART = 5001\n" in text and "MIS_TAKEOFF_ALT = 3.0\n" in text
