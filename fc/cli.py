@@ -30,10 +30,10 @@ class _PerGcs(argparse.Action):
     """An option that applies to the --gcs given just before it: stores (index of that --gcs, value)."""
 
     def __call__(self, parser, namespace, values, option_string=None):
-        idx = len(getattr(namespace, "gcs", None) or []) - 1
+        idx = len(namespace.gcs or []) - 1  # argparse sets every destination's default first
         if idx < 0:
             parser.error(f"{option_string} applies to the --gcs given just before it: put it after a --gcs")
-        items = list(getattr(namespace, self.dest, None) or [])
+        items = list(vars(namespace).get(self.dest) or [])
         if any(i == idx for i, _ in items):
             parser.error(f"{option_string} given twice for --gcs {namespace.gcs[idx]}")
         items.append((idx, values if self.nargs != 0 else True))

@@ -779,9 +779,10 @@ class Commander:
             self.changed = True
 
         # home follows the vehicle until arming (PX4 sets it at the first fix, then at arming)
-        if not self.armed and est.pos_valid and finite and self.frame is not None:
-            if self.home is None or not math.isfinite(self.home.lat):
-                self._set_home(est)
+        armed = self.control_mode.armed
+        if not armed and est.pos_valid and finite and (self.home is None or not math.isfinite(self.home.lat)) \
+                and self.frame is not None:
+            self._set_home(est)
 
         if finite:
             self._last_z = est.z
