@@ -17,12 +17,11 @@ from dataclasses import dataclass, field, replace
 from fc.airframe import Vehicle
 from fc.commander import Commander
 from fc.core import FlightCore
+from fc.geometry import tilt_from_quat
 from fc.messages import SensorSample
 from fc.params import default_store
 from sim_bridge.scenario import Event, Scenario, load_scenario
 from sim_bridge.world import World
-
-G = 9.8
 
 
 @dataclass
@@ -105,8 +104,7 @@ class Rig:
         tr = self.track
         tr.t.append(self.world.time_us * 1e-6)
         tr.alt.append(-p.z)
-        roll, pitch, _ = p.euler()
-        tr.tilt_deg.append(math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))))
+        tr.tilt_deg.append(math.degrees(tilt_from_quat(p.qw, p.qx, p.qy, p.qz)))
         tr.dist.append(math.hypot(p.x - self._x0, p.y - self._y0))
         tr.armed.append(self.c.armed)
         tr.mode.append(self.c.mode)

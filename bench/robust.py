@@ -44,6 +44,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from bench.fuzzsitl import FuzzTarget, fc_hil_address, fuzz, sim_done, udp_drops  # noqa: E402
 from bench.rig import Event, Rig, hover_scenario  # noqa: E402
 from fc.failsafe import BlindLanding  # noqa: E402
+from fc.geometry import tilt_from_quat  # noqa: E402
 
 FUZZ_SCENARIO = ROOT / "scenarios" / "robust_fuzz.toml"
 HOVER_SCENARIO = str(ROOT / "scenarios" / "robust_hover.toml")
@@ -483,8 +484,7 @@ def realtime_sensor_loss(rate_hz: float = 250.0, loss_after_s: float = 6.0) -> d
                     sim.send(hil.gps_to_msg(gps))
                 sim.send_bytes(sim.encode_sensor(sample))
             else:
-                roll, pitch, _ = p.euler()
-                tilt_max = max(tilt_max, math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))))
+                tilt_max = max(tilt_max, math.degrees(tilt_from_quat(p.qw, p.qx, p.qy, p.qz)))
                 dist_max = max(dist_max, math.hypot(p.x - dist0[0], p.y - dist0[1]))
                 if t_lost_text is None and any("Sensor data lost" in t for _, t in texts):
                     t_lost_text = t_s

@@ -22,7 +22,7 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-G = 9.8  # m/s^2, the paper's gravity (Table I)
+from fc.geometry import G  # m/s^2, the paper's gravity (Table I), defined in fc.geometry
 
 
 class ConfigError(ValueError):

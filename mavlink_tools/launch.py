@@ -17,8 +17,9 @@ from pathlib import Path
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port that is free on 127.0.0.1 for both UDP and TCP right now."""
-    for _ in range(50):
+    """A port that is free on 127.0.0.1 for both UDP and TCP right now (``kind``: the socket type
+    it is bound with first, SOCK_DGRAM or SOCK_STREAM)."""
+    for _ in range(100):
         with socket.socket(socket.AF_INET, kind) as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]

@@ -20,6 +20,8 @@ import math
 import sys
 import time
 
+from fc.geometry import LocalFrame
+
 
 class StepFailed(Exception):
     pass
@@ -197,8 +199,7 @@ async def main_async(a) -> int:
 
         async def goto():
             pos = await tel.position()
-            lat = pos.latitude_deg
-            lon = pos.longitude_deg + math.degrees(1.0 / (6378137.0 * math.cos(math.radians(pos.latitude_deg))))
+            lat, lon, _ = LocalFrame(pos.latitude_deg, pos.longitude_deg, 0.0).to_global(0.0, 1.0, 0.0)  # 1 m east
             await action.goto_location(lat, lon, pos.absolute_altitude_m, 0.0)
             pv0 = await tel.position_velocity_ned()
             e_target = pv0.position.east_m + 1.0

@@ -73,12 +73,14 @@ def truth_at(truth: dict[str, np.ndarray] | None, t: np.ndarray, key: str) -> np
     tt = np.asarray(truth["t"], dtype=float)
     v = np.asarray(truth[key], dtype=float)
     if key == "yaw":  # interpolate angles unwrapped
-        return _wrap(np.interp(t, tt, np.unwrap(v)))
+        return wrap_pi_array(np.interp(t, tt, np.unwrap(v)))
     return np.interp(t, tt, v)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+def wrap_pi_array(a: np.ndarray) -> np.ndarray:
+    """Angles (rad) wrapped to (-pi, pi], element-wise: :func:`fc.geometry.wrap_pi` for arrays
+    (equal to it within 1e-15 rad, and exactly pi at +-pi)."""
+    return math.pi - np.mod(math.pi - np.asarray(a, dtype=float), 2.0 * math.pi)
 
 
 def baro_relative(log: dict[str, np.ndarray], mask: np.ndarray | None = None, n0: int = 50) -> np.ndarray:

@@ -18,17 +18,13 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from mavlink_tools.plot import FIGURES, mass_change_times, plot_flight, truth_at
+from mavlink_tools.plot import FIGURES, mass_change_times, plot_flight, truth_at, wrap_pi_array as _wrap
 
 __all__ = ["compute_metrics", "write_report", "write_report_data", "report_command",
            "read_metrics", "add_arguments", "run", "main", "SAT_LEVEL", "MASS_TOL"]
 
 SAT_LEVEL = 0.999  # a motor command at or above this is saturated
 MASS_TOL = 0.02  # mass-estimate convergence band, fraction of the true mass
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _rmse(e: np.ndarray) -> float:

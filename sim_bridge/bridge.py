@@ -28,6 +28,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from fc.geometry import DEFAULT_ORIGIN
 from fc.links import hil
 from fc.messages import ActuatorCommand
 
@@ -88,7 +89,7 @@ class TruthLog:
 class Bridge:
     """One World served over one HIL link. ``run()`` returns the process exit status."""
 
-    def __init__(self, world, link: hil.HilLink, cfg: BridgeConfig, stop=None, origin=hil.DEFAULT_ORIGIN,
+    def __init__(self, world, link: hil.HilLink, cfg: BridgeConfig, stop=None, origin=DEFAULT_ORIGIN,
                  out=None, err=None):
         self.world = world
         self.link = link

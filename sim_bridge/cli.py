@@ -92,6 +92,7 @@ def _main(argv: list[str] | None) -> int:
         return code
 
     from fc.airframe import ConfigError
+    from fc.geometry import DEFAULT_ORIGIN
     from fc.links import hil
 
     try:
@@ -127,7 +128,7 @@ def _main(argv: list[str] | None) -> int:
     from sim_bridge.bridge import Bridge, BridgeConfig
 
     home = getattr(scenario, "home", None)
-    origin = (home.lat_deg, home.lon_deg, home.alt_m) if home is not None else hil.DEFAULT_ORIGIN
+    origin = (home.lat_deg, home.lon_deg, home.alt_m) if home is not None else DEFAULT_ORIGIN
     cfg = BridgeConfig(
         duration_s=duration, speed=0.0 if args.realtime else args.speed, realtime=args.realtime,
         log_path=args.log, truth_rate_hz=args.truth_rate,

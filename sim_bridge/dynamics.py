@@ -43,7 +43,8 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from fc.airframe import G, Vehicle
+from fc.airframe import Vehicle
+from fc.geometry import G, euler_from_quat, quat_from_euler
 
 STATE_NAMES: tuple[str, ...] = (
     "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r", "w1", "w2", "w3", "w4",
@@ -387,22 +388,3 @@ class Plant:
             if roll == 0.0 and pitch == 0.0:
                 self.qx = self.qy = 0.0
 
-
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) -> unit quaternion (qw, qx, qy, qz), body -> NED."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
-
-
-def euler_from_quat(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """Unit quaternion body -> NED -> ZYX Euler (roll, pitch, yaw), rad."""
-    sp = 2.0 * (qw * qy - qx * qz)
-    sp = 1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp)
-    return (math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
-            math.asin(sp),
-            math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))

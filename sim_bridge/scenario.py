@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fc.airframe import ConfigError, Vehicle, vehicle_from_table
+from fc.geometry import DEFAULT_ORIGIN
 from sim_bridge.dynamics import DEFAULT_DRAG
 from sim_bridge.sensors import NoiseConfig, SensorRates
 
@@ -47,11 +48,11 @@ class Event:
 
 @dataclass(frozen=True, slots=True)
 class Home:
-    """Local origin (ground level at home). Default: PX4 SITL's home."""
+    """Local origin (ground level at home). Default: PX4 SITL's home (fc.geometry.DEFAULT_ORIGIN)."""
 
-    lat_deg: float = 47.397742
-    lon_deg: float = 8.545594
-    alt_m: float = 488.0  # AMSL
+    lat_deg: float = DEFAULT_ORIGIN[0]  # deg
+    lon_deg: float = DEFAULT_ORIGIN[1]  # deg
+    alt_m: float = DEFAULT_ORIGIN[2]  # m AMSL
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,7 +12,8 @@ Models (body FRD, SI):
   * magnetometer: a fixed Earth field :data:`MAG_NED_GAUSS` rotated into the body + N(0, mag^2);
   * barometer: true altitude AMSL ``home_alt - z`` + N(0, baro_alt^2) -> ISA pressure (hPa) ->
     ``pressure_alt`` computed back from that pressure; temperature the ISA temperature there;
-  * GPS: flat-earth lat/lon around home on the WGS84 equatorial radius, altitude AMSL, NED
+  * GPS: lat/lon/alt AMSL of the NED position around home by :class:`fc.geometry.LocalFrame`
+    (flat earth on the WGS84 equatorial radius; the fc's estimator undoes exactly this), NED
     velocity; position noise ``gps_pos`` (all three axes), velocity noise ``gps_vel``, fix 3.
     ``eph``/``epv`` report the configured standard deviation (at least 0.05 m).
 
@@ -26,14 +27,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fc.airframe import G, ConfigError
+from fc.airframe import ConfigError
+from fc.geometry import DEFAULT_ORIGIN, EARTH_RADIUS_M, G, G0, LocalFrame  # noqa: F401 - EARTH_RADIUS_M: re-exported
 from fc.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsSample, SensorSample
 
 NOISE_BLOCK = 4096  # normals drawn per refill
 MAG_NED_GAUSS = (0.21, 0.0, 0.42)  # fixed Earth field N, E, D, gauss (mid-latitude, no declination)
-ACCEL_RANGE = 16.0 * 9.80665  # m/s^2: the IMU saturates at +-16 g (PX4's usual accelerometer range)
+ACCEL_RANGE = 16.0 * G0  # m/s^2: the IMU saturates at +-16 g (PX4's usual accelerometer range)
 GYRO_RANGE = math.radians(2000.0)  # rad/s: +-2000 deg/s
-EARTH_RADIUS_M = 6378137.0  # WGS84 equatorial radius
 # ISA troposphere
 ISA_P0_HPA = 1013.25
 ISA_T0_K = 288.15
@@ -105,8 +106,9 @@ class _Clock:
 class SensorSuite:
     """IMU, mag, baro and GPS models reading a :class:`~sim_bridge.dynamics.Plant`."""
 
-    def __init__(self, noise: NoiseConfig | None = None, seed: int = 1, home_lat: float = 47.397742,
-                 home_lon: float = 8.545594, home_alt_m: float = 488.0, rates: SensorRates | None = None):
+    def __init__(self, noise: NoiseConfig | None = None, seed: int = 1, home_lat: float = DEFAULT_ORIGIN[0],
+                 home_lon: float = DEFAULT_ORIGIN[1], home_alt_m: float = DEFAULT_ORIGIN[2],
+                 rates: SensorRates | None = None):
         self.noise = noise or NoiseConfig()
         self.rates = rates or SensorRates()
         self.home_lat, self.home_lon, self.home_alt_m = float(home_lat), float(home_lon), float(home_alt_m)
@@ -120,8 +122,7 @@ class SensorSuite:
         self._mag_clock = _Clock(self.rates.mag_hz)
         self._baro_clock = _Clock(self.rates.baro_hz)
         self._gps_clock = _Clock(self.rates.gps_hz)
-        self._deg_per_m_lat = math.degrees(1.0 / EARTH_RADIUS_M)
-        self._deg_per_m_lon = math.degrees(1.0 / (EARTH_RADIUS_M * math.cos(math.radians(self.home_lat))))
+        self.frame = LocalFrame(self.home_lat, self.home_lon, self.home_alt_m)  # home = NED origin
 
     def _normals(self, k: int) -> int:
         """Index of k fresh standard normals in self._buf (refills the block when short)."""
@@ -212,8 +213,6 @@ class SensorSuite:
             b = self._buf
             vn += n.gps_vel * b[i]; ve += n.gps_vel * b[i + 1]; vd += n.gps_vel * b[i + 2]  # noqa: E702
         acc = max(n.gps_pos, 0.05)
-        return GpsSample(time_us=time_us,
-                         lat_deg=self.home_lat + x * self._deg_per_m_lat,
-                         lon_deg=self.home_lon + y * self._deg_per_m_lon,
-                         alt_m=self.home_alt_m - z, vn=vn, ve=ve, vd=vd,
+        lat, lon, alt = self.frame.to_global(x, y, z)
+        return GpsSample(time_us=time_us, lat_deg=lat, lon_deg=lon, alt_m=alt, vn=vn, ve=ve, vd=vd,
                          eph_m=acc, epv_m=acc, fix_type=3, satellites=10)

@@ -19,28 +19,14 @@ from pathlib import Path
 
 import pytest
 
+from mavlink_tools.launch import free_port
+
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil: MAVLink 2 (set before importing it)
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-# -- ports -------------------------------------------------------------------------------------
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port free on 127.0.0.1 for both UDP and TCP right now."""
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, kind) as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        other = socket.SOCK_STREAM if kind == socket.SOCK_DGRAM else socket.SOCK_DGRAM
-        try:
-            with socket.socket(socket.AF_INET, other) as s2:
-                s2.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        return port
-    raise RuntimeError("no free port on 127.0.0.1")
-
-
+# -- ports: mavlink_tools.launch.free_port (the tests import it from here) ---------------------
 @pytest.fixture
 def free_udp_port() -> int:
     return free_port(socket.SOCK_DGRAM)

@@ -13,9 +13,10 @@ import time
 
 import pytest
 
-from fc.airframe import G, Vehicle
+from fc.airframe import Vehicle
 from fc.control import (PARAMS, AltitudeAsmc, AsmcController, ControlChain, Mixer, PidController,
-                        ReferenceGenerator, accel_to_attitude, make_controller, ned_to_up, wrap_pi)
+                        ReferenceGenerator, accel_to_attitude, make_controller, ned_to_up)
+from fc.geometry import G, wrap_pi
 from fc.messages import Reference, Setpoint, StateEstimate, Wrench
 from fc.params import ParamStore
 

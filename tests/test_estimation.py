@@ -14,9 +14,10 @@ import time
 
 import pytest
 
-from fc.airframe import G, Vehicle
-from fc.estimation import PARAMS, Estimator, SuperTwistingObserver, geo, levant_gains
-from fc.estimation.attitude import euler_from_quat, heading_from_mag, quat_from_euler, tilt_from_accel, wrap_pi
+from fc import geometry as geo
+from fc.airframe import Vehicle
+from fc.estimation import PARAMS, Estimator, SuperTwistingObserver, levant_gains
+from fc.geometry import G, euler_from_quat, heading_from_mag, quat_from_euler, tilt_from_accel, wrap_pi
 from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsSample, SensorSample,
                          StateEstimate, Wrench)
 from fc.params import ParamStore

@@ -22,6 +22,7 @@ from fc.messages import (
     GpsSample,
     SensorSample,
 )
+from mavlink_tools.launch import free_port as _free_port
 
 F32 = 1e-6  # relative tolerance of a float32 round trip
 
@@ -655,14 +656,6 @@ def test_parse_endpoint():
 
 
 # -- transports on loopback --------------------------------------------------------------------
-def _free_port(kind=socket.SOCK_DGRAM) -> int:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
 def _recv_until(link, n=1, timeout=2.0, service=()):
     out = []
     end = time.monotonic() + timeout

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from fc.airframe import Vehicle
 
-from ._tunable import PARAMS_COMMON, wrap_pi
+from ._tunable import PARAMS_COMMON
 from .altitude import PARAMS as _P_ALT, AltitudeAsmc, ned_to_up
 from .asmc import AsmcController
 from .attitude import PARAMS as _P_ATT, AttitudeSmc
@@ -37,6 +37,6 @@ def make_controller(vehicle: Vehicle, store):
 
 __all__ = [
     "PARAMS", "ReferenceGenerator", "AsmcController", "PidController", "Mixer", "make_controller",
-    "ControlChain", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "wrap_pi", "accel_to_attitude",
+    "ControlChain", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "accel_to_attitude",
     "sqrt_controller",
 ]

@@ -1,4 +1,4 @@
-"""Shared helpers of ``fc.control``: angle wrap, parameter binding with bumpless gain changes.
+"""Shared helpers of ``fc.control``: parameter binding with bumpless gain changes.
 
 Every controller reads its gains from the :class:`~fc.params.ParamStore` once, into plain
 attributes (no dict look-up on the hot path), and listens for changes. A change of a *gain*
@@ -9,19 +9,9 @@ at once. While the controller is reset / idle, changes apply at once.
 """
 from __future__ import annotations
 
-import math
 import weakref
 
 from fc.params import ParamDef
-
-TWO_PI = 2.0 * math.pi
-_remainder = math.remainder
-
-
-def wrap_pi(a: float) -> float:
-    """Wrap an angle to [-pi, pi] (IEEE remainder: one C call, exact for any finite input)."""
-    return _remainder(a, TWO_PI)
-
 
 PARAMS_COMMON = [
     ParamDef("FC_GAIN_TAU", 0.5, 0.0, 5.0, "s",

@@ -41,7 +41,7 @@ The tilt compensation ``1 / (cos(phi) cos(theta))`` uses the estimated attitude 
 """
 from __future__ import annotations
 
-from fc.airframe import G
+from fc.geometry import G
 from fc.params import ParamDef
 
 from ._tunable import Tunable

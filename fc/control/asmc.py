@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import math
 
-from fc.airframe import G, Vehicle
+from fc.airframe import Vehicle
+from fc.geometry import G
 from fc.messages import Reference, StateEstimate, Wrench
 
 from ._tunable import Tunable
@@ -160,7 +161,8 @@ class AsmcController(Tunable):
         ay = ref.ay + kv * (vsy - vy)
         self.acc_sp_x = ax
         self.acc_sp_y = ay
-        # acceleration -> roll/pitch commands: fc.control.position.accel_to_attitude, inlined
+        # acceleration -> roll/pitch commands: fc.control.position.accel_to_attitude (limits, then
+        # fc.geometry.roll_pitch_from_accel), inlined
         gz = alt.w  # commanded vertical specific force (m/s^2), g in hover
         if gz < GZ_MIN:
             gz = GZ_MIN

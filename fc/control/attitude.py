@@ -3,7 +3,7 @@
 Per axis (sign-invariant, so it runs directly on FRD angles; PAPER-NOTES: adaptive inertia
 estimates would only drift in hover, so the attitude SMC is not adaptive)::
 
-    e = angle - angle_d      (yaw: wrapped to [-pi, pi])
+    e = angle - angle_d      (yaw: wrapped to (-pi, pi], fc.geometry.wrap_pi)
     S = de + lam e,          de = rate - rate_d
     v = angle_dd_d - lam de - K S - eta sat(S / Phi)
     tau_x = Ixx v - (Iyy - Izz) q r - Jr Omega_bar q
@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import math
 
+from fc.geometry import PI, TWO_PI
 from fc.params import ParamDef
 
-from ._tunable import TWO_PI, Tunable
+from ._tunable import Tunable
 
 _rem = math.remainder
+_NEG_PI = -PI
 TINY = 1e-30  # decaying filter states below this are set to 0 (no subnormal floats)
 
 PARAMS = [
@@ -152,7 +154,9 @@ class AttitudeSmc(Tunable):
         self.e_pitch = e
         # yaw (wrapped error)
         lam = self.lam_y
-        e = _rem(est.yaw - yaw_d, TWO_PI)
+        e = _rem(est.yaw - yaw_d, TWO_PI)  # fc.geometry.wrap_pi, inlined
+        if e == _NEG_PI:
+            e = PI
         de = r - yaw_rate_d
         s = de + lam * e
         x = s * self._iphi_y

@@ -29,11 +29,12 @@ from __future__ import annotations
 
 import math
 
-from fc.airframe import G, Vehicle
+from fc.airframe import Vehicle
+from fc.geometry import PI, TWO_PI, G
 from fc.messages import Reference, StateEstimate, Wrench
 from fc.params import ParamDef
 
-from ._tunable import TWO_PI, Tunable
+from ._tunable import Tunable
 from .mixer import Mixer
 
 _sqrt = math.sqrt
@@ -42,6 +43,7 @@ _sin = math.sin
 _atan = math.atan
 _exp = math.exp
 _rem = math.remainder
+_NEG_PI = -PI
 DEG = math.pi / 180.0
 I_FACTOR_RATE = 400.0 * DEG  # PX4: integral reduced for rate errors approaching 400 deg/s
 TINY = 1e-30  # decaying filter states below this are set to 0 (no subnormal floats)
@@ -277,6 +279,7 @@ class PidController(Tunable):
         self.ix += ki * (evx - arw * (ax - axl)) * dt
         self.iy += ki * (evy - arw * (ay - ayl)) * dt
         # ---- attitude set-point from the thrust direction and the yaw reference
+        # (fc.geometry.roll_pitch_from_accel(axl, ayl, G, yaw), inlined)
         c = _cos(yaw)
         s = _sin(yaw)
         axh = c * axl + s * ayl
@@ -295,7 +298,10 @@ class PidController(Tunable):
         qs = self.ka_p * (pitch_d - pitch)
         qs = m if qs > m else (-m if qs < -m else qs)
         m = self.rmax_y
-        rs = self.ka_y * _rem(yaw_d - yaw, TWO_PI) + ref.yaw_rate
+        e = _rem(yaw_d - yaw, TWO_PI)  # fc.geometry.wrap_pi, inlined
+        if e == _NEG_PI:
+            e = PI
+        rs = self.ka_y * e + ref.yaw_rate
         rs = m if rs > m else (-m if rs < -m else rs)
         # ---- rate PID (PX4 normalised torque), D on the measured rate
         ald = self._al_d

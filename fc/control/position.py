@@ -1,28 +1,20 @@
 """Horizontal position loop pieces shared by the ASMC and the PID baseline.
 
-Desired NED acceleration -> roll / pitch set-points (exact for ZYX Euler angles, thrust along -z
-body). With the horizontal acceleration rotated into the heading frame,
-``ax_h = cos(psi) ax + sin(psi) ay``, ``ay_h = -sin(psi) ax + cos(psi) ay``, and ``gz`` the
-commanded vertical specific force (g - az_ned; g in hover)::
-
-    ax_h = -(U1/m) sin(theta) cos(phi),  ay_h = (U1/m) sin(phi),  gz = (U1/m) cos(theta) cos(phi)
-    =>  pitch_d = atan(-ax_h / gz),   roll_d = atan(ay_h cos(pitch_d) / gz)
-
-(pitch up = nose up accelerates toward -x; roll right accelerates toward +y). The tilt limit
-MPC_TILTMAX_AIR is applied to the acceleration vector before the conversion: the total tilt
-satisfies ``tan(tilt) = |a_h| / gz``, so ``|a_h|`` is scaled down to ``gz tan(tilt_max)``,
-keeping its direction (vertical control has priority, as in PX4).
+Desired NED acceleration -> roll / pitch set-points: :func:`fc.geometry.roll_pitch_from_accel`
+(exact for ZYX Euler angles, thrust along -z body, ``gz`` the commanded vertical specific force
+g - az_ned; pitch up = nose up accelerates toward -x; roll right accelerates toward +y), after the
+limits below. The ASMC and the PID inline this (tests/test_control.py checks that they agree).
+The tilt limit MPC_TILTMAX_AIR is applied to the acceleration vector before the conversion: the
+total tilt satisfies ``tan(tilt) = |a_h| / gz``, so ``|a_h|`` is scaled down to
+``gz tan(tilt_max)``, keeping its direction (vertical control has priority, as in PX4).
 """
 from __future__ import annotations
 
 import math
 
-from fc.airframe import G
+from fc.geometry import G, roll_pitch_from_accel
 from fc.params import ParamDef
 
-_atan = math.atan
-_cos = math.cos
-_sin = math.sin
 _sqrt = math.sqrt
 GZ_MIN = 0.3 * G  # specific force used for the tilt conversion never drops below this
 
@@ -34,7 +26,9 @@ PARAMS = [
 
 
 def accel_to_attitude(ax: float, ay: float, gz: float, yaw: float, tan_tilt: float) -> tuple[float, float, bool]:
-    """(roll_d, pitch_d, tilt_limited) for a desired NED horizontal acceleration."""
+    """(roll_d, pitch_d, tilt_limited), rad, for a desired NED horizontal acceleration (ax, ay)
+    m/s^2 with the vertical specific force gz (m/s^2, at least GZ_MIN) at heading ``yaw`` (rad),
+    the acceleration limited to a tilt of atan(tan_tilt) first."""
     if gz < GZ_MIN:
         gz = GZ_MIN
     lim = gz * tan_tilt
@@ -44,10 +38,5 @@ def accel_to_attitude(ax: float, ay: float, gz: float, yaw: float, tan_tilt: flo
         f = lim / _sqrt(n2)
         ax *= f
         ay *= f
-    c = _cos(yaw)
-    s = _sin(yaw)
-    axh = c * ax + s * ay
-    ayh = c * ay - s * ax
-    pitch = _atan(-axh / gz)
-    roll = _atan(ayh * _cos(pitch) / gz)
+    roll, pitch = roll_pitch_from_accel(ax, ay, gz, yaw)
     return roll, pitch, limited

@@ -39,14 +39,16 @@ from __future__ import annotations
 
 import math
 
+from fc.geometry import PI, TWO_PI
 from fc.messages import Reference, Setpoint, StateEstimate
 from fc.params import ParamDef
 
-from ._tunable import TWO_PI, Tunable
+from ._tunable import Tunable
 
 _sqrt = math.sqrt
 _exp = math.exp
-_rem = math.remainder
+_rem = math.remainder  # with the -pi fix-up below: fc.geometry.wrap_pi, inlined
+_NEG_PI = -PI
 _E = math.e
 DEG = math.pi / 180.0
 DT_MAX = 0.05  # s: larger steps are integrated as 50 ms (lockstep never sends such gaps)
@@ -147,6 +149,8 @@ class ReferenceGenerator(Tunable):
                 self._z, self._vz, self._cz, self._cvz = z, vz, z + 2.0 * vz / w, vz
                 w = self.wn_yaw
                 yaw = _rem(yaw, TWO_PI)
+                if yaw == _NEG_PI:
+                    yaw = PI
                 self._psi, self._r, self._cpsi, self._cr = yaw, r, yaw + 2.0 * r / w, r
                 self.initialised = True
         self._lx = self._ly = self._lz = self._lr = 0.0
@@ -433,6 +437,8 @@ class ReferenceGenerator(Tunable):
         k = self.wn_yaw
         cpsi = self._cpsi
         e = _rem(syaw - cpsi, TWO_PI) if pyaw else 0.0
+        if e == _NEG_PI:
+            e = PI
         ffr = fr if pyaw else 0.0
         if pyaw:
             a = self.r_acc
@@ -491,6 +497,7 @@ class ReferenceGenerator(Tunable):
         self._psi = psi
         self._r = r
         ref = self.ref
-        ref.yaw = _rem(psi, TWO_PI)
+        y = _rem(psi, TWO_PI)
+        ref.yaw = PI if y == _NEG_PI else y
         ref.yaw_rate = r
         ref.yaw_acc = racc

@@ -2,8 +2,8 @@
 altitude (baro + accel inside the observer), horizontal position/velocity (GPS + accel).
 
 Public API: :data:`PARAMS`, :class:`Estimator`, :class:`SuperTwistingObserver`,
-:func:`levant_gains`; helpers in :mod:`fc.estimation.attitude` and :mod:`fc.estimation.geo`.
-See docs/ESTIMATION.md.
+:func:`levant_gains`. The rotations and the geodetic projection it uses are in :mod:`fc.geometry`
+(``fc.estimation.geo`` only re-exports them for fc.mission). See docs/ESTIMATION.md.
 """
 from fc.estimation.estimator import PARAMS, Estimator
 from fc.estimation.sto import SuperTwistingObserver, levant_gains

@@ -46,9 +46,9 @@ What runs every HIL_SENSOR sample (``Estimator.update``, plain floats, no alloca
 
 3. **Horizontal** -- one 2-state (position, velocity) Kalman filter per NED axis, predicted every
    step with the rotated accelerometer, corrected at GPS rate with HIL_GPS position (lat/lon ->
-   local NED around the origin, :mod:`fc.estimation.geo`) and velocity. Both axes share the same
-   noise, hence the same covariance (three floats), propagated in closed form over the GPS
-   interval. Innovations beyond EKF_GPS_P_GATE / EKF_GPS_V_GATE standard deviations are rejected;
+   local NED around the origin, :func:`fc.geometry.ned_from_geodetic`, the simulator's
+   projection) and velocity. Both axes share the same noise, hence the same covariance (three
+   floats), propagated in closed form over the GPS interval. Innovations beyond EKF_GPS_P_GATE / EKF_GPS_V_GATE standard deviations are rejected;
    after 5 s of rejections the filter resets to GPS. The origin is the first fix, moved to the
    mean of the fixes taken while still on the ground. Vertical velocity comes from the altitude STO.
 
@@ -59,10 +59,10 @@ from __future__ import annotations
 
 import math
 
-from fc.airframe import G, Vehicle
-from fc.estimation import geo
-from fc.estimation.attitude import euler_from_quat, heading_from_mag, quat_from_euler, tilt_from_accel
+from fc.airframe import Vehicle
 from fc.estimation.sto import SuperTwistingObserver
+from fc.geometry import (G, euler_from_quat, geodetic_from_ned, heading_from_mag, ned_from_geodetic,
+                         quat_from_euler, tilt_from_accel, wrap_pi)
 from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsSample, SensorSample,
                          StateEstimate, Wrench)
 from fc.params import ParamDef, ParamStore
@@ -437,8 +437,7 @@ class Estimator:
         hy = cr * my - sr * mz
         if hx * hx + hy * hy < MAG_MIN_H2:
             return math.nan
-        yaw = heading_from_mag(mx, my, mz, roll, pitch) + self._decl
-        return math.atan2(math.sin(yaw), math.cos(yaw))
+        return wrap_pi(heading_from_mag(mx, my, mz, roll, pitch) + self._decl)
 
     # -- the per-step update (hot path) -------------------------------------------------------
     def update(self, s: SensorSample, dt: float, wrench_prev: Wrench, m_hat: float) -> StateEstimate:
@@ -516,9 +515,9 @@ class Estimator:
                 if mwx * mwx + mwy * mwy > MAG_MIN_H2:
                     if self._yaw_init:
                         err = _atan2(mwy, mwx) - self._decl
-                        if err > _PI:
+                        if err > _PI:  # fc.geometry.wrap_pi, inlined: (-pi, pi]
                             err -= _TWO_PI
-                        elif err < -_PI:
+                        elif err <= -_PI:
                             err += _TWO_PI
                         w = -err * self._w_mag * dtm / dt
                         cx += kx * w
@@ -552,7 +551,8 @@ class Estimator:
         inv = 1.0 / _sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
         q0 = n0 * inv; q1 = n1 * inv; q2 = n2 * inv; q3 = n3 * inv  # noqa: E702
         self._q0 = q0; self._q1 = q1; self._q2 = q2; self._q3 = q3  # noqa: E702
-        # rotation matrix body -> NED
+        # rotation matrix body -> NED and the Euler angles (fc.geometry.body_to_ned and
+        # euler_from_quat, inlined)
         a0 = q0 * q0; a1 = q1 * q1; a2 = q2 * q2; a3 = q3 * q3  # noqa: E702
         r00 = a0 + a1 - a2 - a3
         r01 = 2.0 * (q1 * q2 - q0 * q3)
@@ -768,8 +768,8 @@ class Estimator:
         if not self._gps_origin:
             self._set_origin(gps)
             return True
-        n, e, _ = geo.ned_from_geodetic(gps.lat_deg, gps.lon_deg, gps.alt_m,
-                                        self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+        n, e, _ = ned_from_geodetic(gps.lat_deg, gps.lon_deg, gps.alt_m,
+                                    self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
         # covariance propagation over the interval (continuous white-noise acceleration, exact)
         T = t - self._t_gps_prop
         T = 0.0 if T < 0.0 else (1.0 if T > 1.0 else T)
@@ -870,15 +870,15 @@ class Estimator:
         the baro zero holds, see _still_check).
         """
         # fix relative to the *first* fix (n, e are relative to the current origin)
-        n0, e0, _ = geo.ned_from_geodetic(self.origin_lat_deg, self.origin_lon_deg, 0.0,
-                                          self._lat00, self._lon00, 0.0)
+        n0, e0, _ = ned_from_geodetic(self.origin_lat_deg, self.origin_lon_deg, 0.0,
+                                      self._lat00, self._lon00, 0.0)
         k = self._n_origin
         on = (self._on * k + n + n0) / (k + 1)
         oe = (self._oe * k + e + e0) / (k + 1)
         oa = (self._oa * k + (gps.alt_m - self.sto_z.x1 - self._alt00)) / (k + 1)
         self._on, self._oe, self._oa = on, oe, oa
         self._n_origin = k + 1
-        lat, lon, _ = geo.geodetic_from_ned(on, oe, 0.0, self._lat00, self._lon00, 0.0)
+        lat, lon, _ = geodetic_from_ned(on, oe, 0.0, self._lat00, self._lon00, 0.0)
         self._xn -= on - n0
         self._xe -= oe - e0
         self.origin_lat_deg, self.origin_lon_deg = lat, lon
@@ -903,8 +903,8 @@ class Estimator:
         if not self._gps_origin:
             return math.nan, math.nan, math.nan
         st = self.state
-        return geo.geodetic_from_ned(st.x, st.y, st.z, self.origin_lat_deg, self.origin_lon_deg,
-                                     self.origin_alt_m)
+        return geodetic_from_ned(st.x, st.y, st.z, self.origin_lat_deg, self.origin_lon_deg,
+                                 self.origin_alt_m)
 
 
 _ACC_LO2 = ((1.0 - ACC_GATE) * G) ** 2

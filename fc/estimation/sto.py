@@ -39,8 +39,10 @@ from __future__ import annotations
 
 import math
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
+from fc.geometry import PI as _PI, TWO_PI as _TWO_PI
+
+# The angle wraps below are fc.geometry.wrap_pi inlined (range (-pi, pi]) for arguments within one
+# turn of that range: the error of two wrapped angles, x1_hat after one step.
 
 
 def levant_gains(f_plus: float) -> tuple[float, float]:
@@ -90,7 +92,7 @@ class SuperTwistingObserver:
         if self.wrap:
             if e > _PI:
                 e -= _TWO_PI
-            elif e < -_PI:
+            elif e <= -_PI:
                 e += _TWO_PI
         self.e = e
         if e > 0.0:
@@ -119,7 +121,7 @@ class SuperTwistingObserver:
         if self.wrap:
             if e > _PI:
                 e -= _TWO_PI
-            elif e < -_PI:
+            elif e <= -_PI:
                 e += _TWO_PI
         self.e = e
         if e > 0.0:
