@@ -22,6 +22,8 @@ import struct
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from fc.geometry import G  # noqa: E402
+
 ML = mavlink
 NAN, INF = math.nan, math.inf
 FOREIGN_SYS = 7
@@ -262,7 +264,7 @@ class Hostile:
     def _sensor(self, enc=None) -> bytes:
         r = self.rng
         vals = [r.uniform(-1, 1) for _ in range(13)]
-        vals[2] = -9.8
+        vals[2] = -G  # az at rest, FRD
         for _ in range(r.randrange(1, 4)):
             vals[r.randrange(13)] = r.choice(BAD_FLOATS)
         self.t_us += r.randrange(1, 10 ** 9)

@@ -144,7 +144,6 @@ def sitl_fuzz(n: int, seed: int) -> dict:
                             signed_key=key)
         drops0 = {p: udp_drops(p[1]) or 0 for p in (fc_gcs, fc_hil, fc_signed)}
         t_a = v.state.time_ms
-        lat = []
 
         def pump():
             for _ in range(200):
@@ -401,7 +400,6 @@ def realtime_sensor_loss(rate_hz: float = 250.0, loss_after_s: float = 6.0) -> d
     HIL_SENSOR (and GPS) at ``loss_after_s`` of flight and keeps integrating. Judged by its truth."""
     from fc.links import hil
     from mavlink_tools.launch import free_port
-    from sim_bridge.scenario import load_scenario
     from sim_bridge.world import World
     from pymavlink.dialects.v20 import common as mavlink
 

@@ -102,11 +102,11 @@ async def main_async(a) -> int:
         bg = [asyncio.ensure_future(listen_mass()), asyncio.ensure_future(listen_text())]
 
         async def health():
-            h = await _first(tel.subscribe_health(),
-                             lambda h: (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
-                                        and h.is_magnetometer_calibration_ok and h.is_local_position_ok
-                                        and h.is_global_position_ok and h.is_home_position_ok and h.is_armable),
-                             a.health_timeout, "health all ok")
+            await _first(tel.subscribe_health(),
+                         lambda h: (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
+                                    and h.is_magnetometer_calibration_ok and h.is_local_position_ok
+                                    and h.is_global_position_ok and h.is_home_position_ok and h.is_armable),
+                         a.health_timeout, "health all ok")
             return "calibration, local/global position, home, armable"
         if not await step("health", health()):
             return 1

@@ -80,7 +80,8 @@ def truth_at(truth: dict[str, np.ndarray] | None, t: np.ndarray, key: str) -> np
 def wrap_pi_array(a: np.ndarray) -> np.ndarray:
     """Angles (rad) wrapped to (-pi, pi], element-wise: :func:`fc.geometry.wrap_pi` for arrays
     (equal to it within 1e-15 rad, and exactly pi at +-pi)."""
-    return math.pi - np.mod(math.pi - np.asarray(a, dtype=float), 2.0 * math.pi)
+    w = math.pi - np.mod(math.pi - np.asarray(a, dtype=float), 2.0 * math.pi)
+    return np.where(w <= -math.pi, math.pi, w)  # np.mod(-tiny, 2 pi) rounds to 2 pi
 
 
 def baro_relative(log: dict[str, np.ndarray], mask: np.ndarray | None = None, n0: int = 50) -> np.ndarray:
@@ -139,7 +140,6 @@ def plot_flight(
     T = {k: truth_at(truth, t, k) for k in ("x", "y", "z", "roll", "pitch", "yaw", "mass", "w1", "w2", "w3", "w4")}
     suffix = f" - {title}" if title else ""
     paths: list[Path] = []
-    has_truth = truth is not None
 
     def tracking(num: int, angle: str, u_key: str, u_label: str, what: str) -> None:
         fig, ax = _figure(2, 1)

@@ -65,7 +65,6 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
     store = make_store(scenario, controller, params)
     vehicle = believed or Vehicle(geometry=scenario.vehicle.geometry)
     core = FlightCore(vehicle, store)
-    dt_us = int(round(1e6 / scenario.rate_hz))
     n_steps = int(round((duration_s if duration_s is not None else scenario.duration_s) * scenario.rate_hz))
     sps = sorted(scenario.setpoints, key=lambda s: s.t)
     sp = Setpoint(idle=True)
