@@ -83,8 +83,8 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float
 def euler_from_quat(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
     """Quaternion (w, x, y, z), body FRD -> NED -> ZYX Euler (roll, pitch, yaw), rad; roll and yaw
     in [-pi, pi] (atan2), pitch in [-pi/2, pi/2]. From the rotation matrix as PX4's
-    ``matrix::Euler(Dcm(q))``: the diagonal written ``w^2 + x^2 - y^2 - z^2`` etc., so a
-    quaternion that is not exactly unit gives the same angles as its normalised self."""
+    ``matrix::Euler(Dcm(q))``, the diagonal written ``w^2 + x^2 - y^2 - z^2`` etc. (roll and yaw
+    then do not depend on the quaternion's norm)."""
     s = 2.0 * (w * y - x * z)
     s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
     return (math.atan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z),
