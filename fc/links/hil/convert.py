@@ -80,6 +80,9 @@ def whole_groups(fields_updated: int) -> int:
 # whole_groups() of the fields_updated values a simulator sends (every combination of whole groups)
 _WHOLE_GROUPS = {f: f for f in (a | b | c | d for a in (0, FIELDS_ACCEL) for b in (0, FIELDS_GYRO)
                                 for c in (0, FIELDS_MAG) for d in (0, FIELDS_BARO)) if f}
+# its lookup as a plain function for other modules (``X.get(...)`` on an imported X compiles to a
+# slower attribute load than on a module's own global)
+_whole_groups_get = _WHOLE_GROUPS.get
 
 
 def sensor_to_msg(s: SensorSample) -> mavlink.MAVLink_hil_sensor_message:

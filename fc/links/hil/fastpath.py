@@ -33,8 +33,8 @@ from .constants import (
 )
 from .convert import (
     _FMAX,
-    _WHOLE_GROUPS,
     _ZERO16,
+    _whole_groups_get,
     cmd_to_msg,
     gps_fields,
     gps_to_msg,
@@ -193,7 +193,7 @@ class Codec:
             return self.pack(sensor_to_msg(s))
         fu = s.fields_updated
         if fu:
-            fu = _WHOLE_GROUPS.get(fu) or whole_groups(fu)
+            fu = _whole_groups_get(fu) or whole_groups(fu)
         else:
             fu = FIELDS_ALL
         payload = _SENSOR_S.pack(int(s.time_us), s.ax, s.ay, s.az, s.gx, s.gy, s.gz, s.mx, s.my, s.mz,
