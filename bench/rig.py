@@ -16,13 +16,12 @@ import math
 from dataclasses import dataclass, field, replace
 
 from fc.airframe import Vehicle
+from fc.geometry import tilt_from_quat
 from fc.messages import SensorSample
 from fc.registry import default_store
 from fc.stack import FlightStack
 from sim_bridge.scenario import Event, Scenario, load_scenario
 from sim_bridge.world import World
-
-G = 9.8
 
 
 @dataclass
@@ -103,8 +102,7 @@ class Rig:
         tr = self.track
         tr.t.append(self.world.time_us * 1e-6)
         tr.alt.append(-p.z)
-        roll, pitch, _ = p.euler()
-        tr.tilt_deg.append(math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))))
+        tr.tilt_deg.append(math.degrees(tilt_from_quat(p.qw, p.qx, p.qy, p.qz)))
         tr.dist.append(math.hypot(p.x - self._x0, p.y - self._y0))
         tr.armed.append(self.c.armed)
         tr.mode.append(self.c.mode)

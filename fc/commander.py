@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from fc import mission as M
-from fc.airframe import G, Vehicle
+from fc.airframe import Vehicle
 from fc.envelope import Envelope
 from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable
 from fc.messages import (ControllerStatus, ControlMode, EstimatorStatus, Home, SensorSample, Setpoint,
@@ -37,7 +37,8 @@ from fc.modes import (ACCEPTED, DENIED, FAILED, LANDED_IN_AIR, LANDED_LANDING, L
                       SEV_NOTICE, SEV_WARNING, STATE_ACTIVE, STATE_CRITICAL, STATE_STANDBY, SUB_LAND, SUB_LOITER,
                       SUB_MISSION, SUB_RTL, SUB_TAKEOFF, TEMPORARILY_REJECTED, UNSUPPORTED, UNSUPPORTED_NAMES,
                       custom_mode_of, mode_name, parse_mode_name)
-from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, MissionRunner, Navigator, wrap_pi
+from fc.geometry import G, LocalFrame, wrap_pi
+from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, MissionRunner, Navigator
 from fc.ratelimit import TokenBucket
 
 _OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
@@ -74,7 +75,7 @@ class VehicleStatus:
     landed_state: int = LANDED_ON_GROUND  # MAV_LANDED_STATE
     in_air: bool = False
     home: Home | None = None
-    frame: M.LocalFrame | None = None  # the estimator's local origin (None before a GPS fix)
+    frame: LocalFrame | None = None  # the estimator's local origin (None before a GPS fix)
     mission_count: int = 0
     mission_current: int = 0
     mission_state: int = 0  # MISSION_STATE_* of MISSION_CURRENT
@@ -135,7 +136,7 @@ class Commander:
         self.denials_unsaid = 0
         self._last_z = self._last_vz = 0.0  # of the last finite estimate (the blind landing starts there)
         self._last_att = (0.0, 0.0, 0.0, 0.0, 0.0)
-        self._frame: M.LocalFrame | None = None
+        self._frame: LocalFrame | None = None
         self._vs = VehicleStatus()
         self._fs_n = 0
         self._fs_dt = 0.0
@@ -177,14 +178,14 @@ class Commander:
         return STATE_ACTIVE if self.armed else STATE_STANDBY
 
     @property
-    def frame(self) -> M.LocalFrame | None:
+    def frame(self) -> LocalFrame | None:
         """The estimator's local origin as a LocalFrame; None before the first GPS fix."""
         o = self.core.estimator_status().origin
         if o is None:
             return None
         f = self._frame
         if f is None or (f.lat0, f.lon0, f.alt0) != o:  # the origin is refined now and then
-            f = self._frame = M.LocalFrame(*o)
+            f = self._frame = LocalFrame(*o)
         return f
 
     def latest_estimate(self) -> StateEstimate:
@@ -683,7 +684,7 @@ class Commander:
                 return why
         return ""
 
-    def item_outside(self, it: M.MissionItem, frame: M.LocalFrame, home_alt: float) -> str:
+    def item_outside(self, it: M.MissionItem, frame: LocalFrame, home_alt: float) -> str:
         """'' if one mission item's target is inside the envelope (relative to home), else why not."""
         if it.seq == 0 and M.is_home_placeholder(it, home_alt):
             return ""

@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import math
 
-G = 9.8
+from fc.geometry import G
+
 BLIND_ACC = 0.5  # m/s^2, vertical acceleration used to reach the descent speed
 SETTLE_RATIO = 0.85  # collective after the predicted touchdown (below the weight: stays down)
 SETTLE_S = 1.0

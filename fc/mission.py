@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from fc.estimation import geo
+from fc.geometry import LocalFrame
 
 # MAV_CMD
 NAV_WAYPOINT = 16
@@ -180,21 +180,7 @@ def is_home_placeholder(item: MissionItem, home_alt_amsl: float | None) -> bool:
     return home_alt_amsl is not None and abs(item.z - home_alt_amsl) < 2.0
 
 
-# --- local projection ---------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class LocalFrame:
-    """The estimator's projection (fc.estimation.geo: flat earth on the WGS84 equatorial radius)
-    about its origin: local NED metres <-> WGS84 lat/lon degrees, AMSL metres."""
-
-    lat0: float
-    lon0: float
-    alt0: float  # AMSL of the local z = 0
-
-    def to_local(self, lat: float, lon: float, alt_amsl: float) -> tuple[float, float, float]:
-        return geo.ned_from_geodetic(lat, lon, alt_amsl, self.lat0, self.lon0, self.alt0)
-
-    def to_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
-        return geo.geodetic_from_ned(x, y, z, self.lat0, self.lon0, self.alt0)
+# --- local projection: fc.geometry.LocalFrame (the estimator's, the simulator's) ---------------
 
 
 def item_local_target(item: MissionItem, frame: LocalFrame, home_alt_amsl: float) -> tuple[float, float, float]:

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from fc import mission as M
+from fc.geometry import LocalFrame, wrap_pi
 from fc.messages import Setpoint, StateEstimate
 
 NAN = math.nan
@@ -26,10 +27,6 @@ DESCENT_LEAD_M = 0.5
 CONTACT_ERR_M = 0.3
 CONTACT_T_THR = 0.8  # LAND, the descent stopped: thrust below this fraction of hover = ground contact
 YAW_TIMEOUT_S = 5.0
-
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def finite(*vals: float) -> bool:
@@ -301,7 +298,7 @@ class MissionRunner:
         self.gripper: float | None = None
         self.error: str | None = None
         self.speed_xy = NAN
-        self.frame: M.LocalFrame | None = None
+        self.frame: LocalFrame | None = None
         self.home_alt = 0.0
         self._phase = ""
         self._hold_left = 0.0
@@ -315,7 +312,7 @@ class MissionRunner:
     def landing(self) -> bool:
         return self.active and self._phase == "land"
 
-    def start(self, est: StateEstimate, frame: M.LocalFrame, home_alt_amsl: float, home_z: float,
+    def start(self, est: StateEstimate, frame: LocalFrame, home_alt_amsl: float, home_z: float,
               in_air: bool, restart: bool = False) -> None:
         self.frame = frame
         self.home_alt = home_alt_amsl

@@ -102,11 +102,7 @@ def group_for(name: str) -> str:
 
 def param_type(d: Any, types: Mapping[str, str] | None = None) -> str:
     """'Int32' or 'Float' (PX4's JSON spelling) for a ParamDef-like object."""
-    t = None
-    if types and d.name in types:
-        t = types[d.name]
-    else:
-        t = getattr(d, "type", None)
+    t = types[d.name] if types and d.name in types else d.type
     t = str(t or "FLOAT").upper()
     if t in ("INT32", "INT", "INT32_T", "6"):  # 6 = MAV_PARAM_TYPE_INT32
         return "Int32"
@@ -158,31 +154,28 @@ def parameter_json(defs: Iterable[Any], *, types: Mapping[str, str] | None = Non
     out = []
     for d in defs:
         t = param_type(d, types)
-        short, long = _split_doc(getattr(d, "doc", "") or "")
-        short = getattr(d, "short_desc", None) or short or d.name
-        long = getattr(d, "long_desc", None) or long
+        short, long = _split_doc(d.doc or "")
+        short = d.short or short or d.name
         p: dict[str, Any] = {
             "name": d.name,
             "type": t,
             "default": _num(d.default, t),
-            "group": (groups or {}).get(d.name) or getattr(d, "group", None) or group_for(d.name),
+            "group": (groups or {}).get(d.name) or d.group or group_for(d.name),
             "category": "Standard",
             "shortDesc": short,
         }
         if long:
             p["longDesc"] = long
-        if getattr(d, "unit", ""):
+        if d.unit:
             p["units"] = d.unit
         if math.isfinite(d.min):
             p["min"] = _num(d.min, t)
         if math.isfinite(d.max):
             p["max"] = _num(d.max, t)
-        dec = getattr(d, "decimals", None)
-        p["decimalPlaces"] = int(dec) if dec is not None else (0 if t == "Int32" else
-                                                                max(1, _decimals(d.default, d.min, d.max)))
-        values = getattr(d, "values", None)
-        if values:
-            p["values"] = [{"value": _num(k, t), "description": str(v)} for k, v in sorted(values.items())]
+        p["decimalPlaces"] = d.decimals if d.decimals >= 0 else (0 if t == "Int32" else
+                                                                  max(1, _decimals(d.default, d.min, d.max)))
+        if d.values:
+            p["values"] = [{"value": _num(k, t), "description": str(v)} for k, v in sorted(d.values)]
         out.append(p)
     return {"version": 1, "parameters": out}
 

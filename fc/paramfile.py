@@ -267,7 +267,7 @@ class ParamSaver:
         self.debounce_s = float(debounce_s)
         # INT32 parameters are written as integers: the names given, and any ParamDef typed INT32
         self.int_names = set(int_names) | {
-            n for n in store.names() if str(getattr(store.definition(n), "type", "")).upper() in ("INT32", "6")}
+            n for n in store.names() if store.definition(n).type == "INT32"}
         self.persisted: dict[str, float] = dict(loaded.applied) if loaded else {}
         self.extra: dict[str, Any] = dict(loaded.unknown) if loaded else {}
         self.writes = 0

@@ -15,18 +15,36 @@ from dataclasses import dataclass
 from typing import Callable, Iterable
 
 
+PARAM_TYPES = ("FLOAT", "INT32")  # REAL32 and INT32 on the wire (MAV_PARAM_TYPE 9 and 6)
+
+
 @dataclass(frozen=True, slots=True)
 class ParamDef:
+    """One parameter: name (<= 16 characters), default and range, unit, documentation; ``type``
+    INT32 where PX4 declares the parameter INT32 (integer values only); ``short`` a one-line title
+    (default: the first clause of ``doc``), ``group`` (default: from the name's prefix),
+    ``decimals`` shown by ground stations (-1: from the values), ``values`` (value, label) pairs of
+    an enumeration (parameter metadata, fc/param_metadata.py)."""
+
     name: str
     default: float
     min: float
     max: float
     unit: str = ""
     doc: str = ""
+    type: str = "FLOAT"
+    short: str = ""
+    group: str = ""
+    decimals: int = -1
+    values: tuple = ()
 
     def __post_init__(self) -> None:
         if not (1 <= len(self.name) <= 16):
             raise ValueError(f"parameter name {self.name!r} must be 1..16 characters")
+        if self.type not in PARAM_TYPES:
+            raise ValueError(f"parameter {self.name}: type {self.type!r} is not one of {PARAM_TYPES}")
+        if self.type == "INT32" and not all(float(v).is_integer() for v in (self.default, self.min, self.max)):
+            raise ValueError(f"parameter {self.name}: an INT32 parameter needs integer default and range")
         if not (self.min <= self.default <= self.max):
             raise ValueError(f"parameter {self.name}: default {self.default} outside [{self.min}, {self.max}]")
 

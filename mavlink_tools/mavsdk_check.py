@@ -20,6 +20,8 @@ import math
 import sys
 import time
 
+from fc.geometry import LocalFrame
+
 
 class StepFailed(Exception):
     pass
@@ -100,11 +102,11 @@ async def main_async(a) -> int:
         bg = [asyncio.ensure_future(listen_mass()), asyncio.ensure_future(listen_text())]
 
         async def health():
-            h = await _first(tel.subscribe_health(),
-                             lambda h: (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
-                                        and h.is_magnetometer_calibration_ok and h.is_local_position_ok
-                                        and h.is_global_position_ok and h.is_home_position_ok and h.is_armable),
-                             a.health_timeout, "health all ok")
+            await _first(tel.subscribe_health(),
+                         lambda h: (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
+                                    and h.is_magnetometer_calibration_ok and h.is_local_position_ok
+                                    and h.is_global_position_ok and h.is_home_position_ok and h.is_armable),
+                         a.health_timeout, "health all ok")
             return "calibration, local/global position, home, armable"
         if not await step("health", health()):
             return 1
@@ -197,8 +199,7 @@ async def main_async(a) -> int:
 
         async def goto():
             pos = await tel.position()
-            lat = pos.latitude_deg
-            lon = pos.longitude_deg + math.degrees(1.0 / (6378137.0 * math.cos(math.radians(pos.latitude_deg))))
+            lat, lon, _ = LocalFrame(pos.latitude_deg, pos.longitude_deg, 0.0).to_global(0.0, 1.0, 0.0)  # 1 m east
             await action.goto_location(lat, lon, pos.absolute_altitude_m, 0.0)
             pv0 = await tel.position_velocity_ned()
             e_target = pv0.position.east_m + 1.0

@@ -367,7 +367,7 @@ def test_param_change_is_broadcast_to_every_gcs():
 
 # --- missions ------------------------------------------------------------------------------------
 def _wp(seq, n, e, alt, cmd=16, frame=6, p1=0.0, p2=0.0):
-    from fc.mission import LocalFrame
+    from fc.geometry import LocalFrame
 
     lat, lon, _ = LocalFrame(47.397742, 8.545594, 488.0).to_global(n, e, 0)
     return dict(seq=seq, frame=frame, command=cmd, current=0, autocontinue=1, param1=p1, param2=p2, param3=0.0,

@@ -16,9 +16,9 @@ MISSIONS = ROOT / "missions"
 
 
 def test_local_frame_roundtrip_matches_estimator_projection():
-    from fc.estimation import geo
+    from fc import geometry as geo
 
-    f = M.LocalFrame(47.397742, 8.545594, 488.0)
+    f = M.LocalFrame(47.397742, 8.545594, 488.0)  # (fc.geometry.LocalFrame)
     lat, lon, alt = f.to_global(12.5, -7.25, -3.0)
     assert alt == pytest.approx(491.0)
     assert f.to_local(lat, lon, alt) == pytest.approx((12.5, -7.25, -3.0), abs=1e-6)

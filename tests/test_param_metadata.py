@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import lzma
-from dataclasses import dataclass
+
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -13,7 +13,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from fc.links.ftp import VirtualFS, crc32_px4
 from fc.param_metadata import (COMPONENT_METADATA_CRC_EXTRA, ComponentMetadata, MAVLink_component_metadata_message,
                                group_for, parameter_json, register_component_metadata_decoder)
-from fc.params import all_param_defs
+from fc.params import ParamDef
+from fc.registry import all_param_defs
 from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 
 # QGroundControl's FactMetaData::_rgKnownTypeStrings
@@ -36,16 +37,7 @@ COMPONENT_METADATA_XML = """<?xml version="1.0"?>
 """
 
 
-@dataclass(frozen=True)
-class TypedDef:
-    """A ParamDef as it may look once the registry has types."""
-    name: str
-    default: float
-    min: float
-    max: float
-    unit: str = ""
-    doc: str = ""
-    type: str = "FLOAT"
+TypedDef = ParamDef
 
 
 def test_every_registry_parameter_is_described_as_px4_and_qgc_read_it():
@@ -78,7 +70,7 @@ def test_every_registry_parameter_is_described_as_px4_and_qgc_read_it():
 def test_types_come_from_the_paramdef_or_an_override():
     defs = [TypedDef("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "Auto-start script index", type="INT32"),
             TypedDef("BAT1_N_CELLS", 4, 1, 16, "", "Number of cells"),
-            TypedDef("XYZ_GAIN", 0.25, 0.0, 1.0, "1/s", "Horizontal gain: with a longer text", type="float")]
+            TypedDef("XYZ_GAIN", 0.25, 0.0, 1.0, "1/s", "Horizontal gain: with a longer text", type="FLOAT")]
     by = {p["name"]: p for p in parameter_json(defs, types={"BAT1_N_CELLS": "INT32"})["parameters"]}
     assert by["SYS_AUTOSTART"]["type"] == "Int32" and by["SYS_AUTOSTART"]["default"] == 4001
     assert isinstance(by["SYS_AUTOSTART"]["max"], int) and by["SYS_AUTOSTART"]["decimalPlaces"] == 0

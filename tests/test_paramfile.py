@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from fc.params import ParamDef, ParamStore, default_store
+from fc.params import ParamDef, ParamStore
+from fc.registry import default_store
 from fc.paramfile import (DEFAULT_NAME, ParamFileError, ParamSaver, format_value, load_params, read_param_file,
                           resolve_param_file, write_param_file)
 
@@ -262,7 +263,7 @@ def test_a_value_survives_a_restart_and_a_kill(tmp_path):
     """Two processes in a row in the same directory, the first killed after its change was saved."""
     code = textwrap.dedent("""
         import sys, time
-        from fc.params import default_store
+        from fc.registry import default_store
         from fc.paramfile import ParamSaver, load_params, resolve_param_file
         store = default_store()
         path = resolve_param_file(None, 0)
@@ -293,13 +294,7 @@ def test_a_value_survives_a_restart_and_a_kill(tmp_path):
 
 
 def test_int32_parameters_are_written_as_integers(tmp_path):
-    from dataclasses import dataclass
-
-    @dataclass(frozen=True, slots=True)
-    class TypedParamDef(ParamDef):  # the registry once it has types (issue 11)
-        type: str = "FLOAT"
-
-    store = ParamStore([TypedParamDef("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "airframe", type="INT32"),
+    store = ParamStore([ParamDef("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "airframe", type="INT32"),
                         ParamDef("MIS_TAKEOFF_ALT", 1.0, 0.2, 50.0, "m", "take-off altitude")])
     p = tmp_path / "fc-params-0.toml"
     saver = ParamSaver(store, p).start()

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from fc.airframe import Vehicle
 
-from ._tunable import PARAMS_COMMON, wrap_pi
+from ._tunable import PARAMS_COMMON
 from .altitude import PARAMS as _P_ALT, AltitudeAsmc, ned_to_up
 from .asmc import AsmcController
 from .attitude import PARAMS as _P_ATT, AttitudeSmc
@@ -40,6 +40,7 @@ def make_controller(vehicle: Vehicle, store) -> Controller:
 
 __all__ = [
     "PARAMS", "ReferenceGenerator", "AsmcController", "PidController", "Mixer", "make_controller",
-    "ControlChain", "Controller", "MixerFeedback", "CONTROLLERS", "CONTROLLER_IDS", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "wrap_pi", "accel_to_attitude",
+    "ControlChain", "Controller", "MixerFeedback", "CONTROLLERS", "CONTROLLER_IDS", "AltitudeAsmc",
+    "AttitudeSmc", "ned_to_up", "accel_to_attitude",
     "sqrt_controller",
 ]

@@ -41,7 +41,7 @@ The tilt compensation ``1 / (cos(phi) cos(theta))`` uses the estimated attitude 
 """
 from __future__ import annotations
 
-from fc.airframe import G
+from fc.geometry import G
 from fc.params import ParamDef
 
 from ._tunable import Tunable
@@ -93,6 +93,7 @@ class AltitudeAsmc(Tunable):
 
     def __init__(self, thrust_max: float, store):
         self.thrust_max = thrust_max
+        self.m_hat = 0.0  # (set from ASMC_M0 below, once the bounds are bound)
         self._bind_params(store)
         self.m_hat = self._project(self.m0)
         self.adapt_enabled = True
@@ -114,8 +115,7 @@ class AltitudeAsmc(Tunable):
         self._inv_phi = 1.0 / self.phi
         self._u1_min = self.thr_min * self.thrust_max
         self._u1_tau = 1.0 / (6.283185307179586 * self.u1_lpf_hz) if self.u1_lpf_hz > 0.0 else 0.0
-        if hasattr(self, "m_hat"):
-            self.m_hat = self._project(self.m_hat)
+        self.m_hat = self._project(self.m_hat)
 
     def _project(self, m: float) -> float:
         lo, hi = self.m_min, self.m_max

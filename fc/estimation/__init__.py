@@ -2,7 +2,7 @@
 altitude (baro + accel inside the observer), horizontal position/velocity (GPS + accel).
 
 Public API: :data:`PARAMS`, :class:`Estimator`, :class:`SuperTwistingObserver`,
-:func:`levant_gains`; helpers in :mod:`fc.estimation.attitude` and :mod:`fc.estimation.geo`.
+:func:`levant_gains`. The rotations and the geodetic projection it uses are in :mod:`fc.geometry`.
 See docs/ESTIMATION.md.
 """
 from fc.estimation.estimator import PARAMS, Estimator

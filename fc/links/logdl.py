@@ -143,7 +143,7 @@ class LogServer:
     # -- public --------------------------------------------------------------------------------
     def handle(self, msg: Any, max_msgs: int | None = None) -> list:
         try:
-            t = msg.get_type() if hasattr(msg, "get_type") else type(msg).__name__
+            t = msg.get_type()
             if t == "LOG_REQUEST_LIST":
                 self._request_list(int(msg.start), int(msg.end))
             elif t == "LOG_REQUEST_DATA":

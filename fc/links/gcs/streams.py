@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as ML
 
-from fc.estimation.attitude import quat_from_euler  # (fc.geometry after the merge)
+from fc.geometry import quat_from_euler
 from fc.modes import MAIN_AUTO, MAIN_OFFBOARD
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -242,7 +242,7 @@ class Streams:
         h = self.s.commander.vehicle_status().home
         if h is None or not math.isfinite(h.lat):
             return None
-        q = (math.cos(h.yaw / 2), 0.0, 0.0, math.sin(h.yaw / 2))
+        q = quat_from_euler(0.0, 0.0, h.yaw)
         return link.enc.home_position_encode(i32(h.lat * 1e7), i32(h.lon * 1e7), i32(h.alt * 1000),
                                              h.x, h.y, h.z, q, 0.0, 0.0, 0.0, self.s.now_us)
 
