@@ -2,6 +2,7 @@
 one table on stdout and bench/results.json.
 
     python -m bench [--only NAME ...] [--no-sitl] [--repeat N] [--out bench/results.json]
+                    [--param NAME=VALUE ...] [--seed N]
 
 Every figure is measured in this run: control quality from the simulator's ground truth, speeds as
 medians of ``--repeat`` runs, ratios between figures of the same run.
@@ -13,6 +14,7 @@ import json
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from bench import metrics
@@ -24,14 +26,17 @@ SCENARIOS = ("paper_tracking", "mass_change", "noise_low", "noise_high", "distur
 COLUMNS = ("alt_rmse_m", "att_rmse_deg", "settle_s", "dip_m", "mass_t2pct_s", "mass_err_pct", "u1_tv")
 
 
-def quality(names: list[str]) -> dict:
+def quality(names: list[str], params: dict | None = None, seed: int | None = None) -> dict:
+    """``params``: fc parameters for both controllers; ``seed``: every scenario's noise seed."""
     out: dict = {}
     for name in names:
         sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        if seed is not None:
+            sc = replace(sc, seed=seed)
         mass_ev, force_ev, sp_t = metrics.scenario_events(sc)
         row = {}
         for ctrl in ("asmc", "pid"):
-            tr = run(sc, controller=ctrl, name=name)
+            tr = run(sc, controller=ctrl, name=name, params=params)
             row[ctrl] = metrics.compute(tr.fc, tr.truth, mass_ev, force_ev, sp_t,
                                         has_mass_estimate=(ctrl == "asmc"),
                                         takeoff_alt_m=metrics.takeoff_altitude(sc))
@@ -116,10 +121,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "bench" / "results.json"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "BENCHMARKS.md"),
                     help="rewrite the generated tables of this file from this run ('' to skip)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="fc parameter for every flight (repeatable); the docs table is then not rewritten")
+    ap.add_argument("--seed", type=int, default=None, metavar="N", help="noise seed of every scenario")
     args = ap.parse_args(argv)
+    from mavlink_tools.campaign.spec import parse_param_assignments
+
+    try:
+        params = parse_param_assignments(args.param)
+    except ValueError as exc:
+        ap.error(str(exc))
     names = args.only or list(SCENARIOS)
     t0 = time.time()
-    results = {"scenarios": quality(names), "loop": {}}
+    results = {"scenarios": quality(names, params, args.seed), "loop": {}}
     loop = results["loop"]
     loop["inprocess_steps_per_s"] = round(inprocess_speed(args.repeat))
     if not args.no_sitl:
@@ -131,10 +145,10 @@ def main(argv: list[str] | None = None) -> int:
             loop.update(sitl.measure(repeat=args.repeat, inprocess=loop["inprocess_steps_per_s"]))
         results["gcs"] = mavsdk_latency(args.repeat)
     results["meta"] = {"python": sys.version.split()[0], "wall_s": round(time.time() - t0, 1),
-                       "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+                       "date": time.strftime("%Y-%m-%d %H:%M:%S"), "params": params, "seed": args.seed}
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     print_table(results)
-    if args.doc and not args.only:
+    if args.doc and not args.only and not params and args.seed is None:
         write_doc(Path(args.doc), results)
         print(f"updated {args.doc}")
     print(f"\nwrote {args.out}")

@@ -8,6 +8,7 @@
     param list | param get NAME | param set NAME VALUE
     arm [--force] | disarm [--force] | takeoff [ALT] [--wait] | land [--wait] | mode NAME
     plot ... | report ... | log info ...   (flight-log tools, see --help of each)
+    campaign run|tune|replay SPEC.toml ...  (Monte Carlo campaigns on Dask, mavtool campaign --help)
 
 Exit status: 0 ok, 1 a check failed or the vehicle refused, 2 bad usage or file, 3 timeout / no vehicle.
 """
@@ -385,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     # imported only when one of them is used)
     for name, text in (("plot", "the paper's figures from a flight log (mavtool plot --help)"),
                        ("report", "one self-contained HTML flight report (mavtool report --help)"),
-                       ("log", "flight-log utilities: log info FILE.ulg (mavtool log info --help)")):
+                       ("log", "flight-log utilities: log info FILE.ulg (mavtool log info --help)"),
+                       ("campaign", "Monte Carlo campaigns and gain tuning on Dask (mavtool campaign --help)")):
         x = sub.add_parser(name, help=text, add_help=False)
         x.add_argument("args", nargs=argparse.REMAINDER)
     return ap
@@ -420,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     k = _first_command(argv)
     if k >= 0 and argv[k] in ("plot", "report"):
         return int(_lazy(f"mavlink_tools.{argv[k]}").main(argv[k + 1:]) or 0)
+    if k >= 0 and argv[k] == "campaign":
+        return int(_lazy("mavlink_tools.campaign.cli").main(argv[k + 1:]) or 0)
     if k >= 0 and argv[k] == "log":
         rest = argv[k + 1:]
         if rest[:1] == ["info"]:

@@ -15,8 +15,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["plot_flight", "plot_observer_noise", "FIGURES", "flight_window", "truth_at",
-           "baro_relative", "add_arguments", "run", "main", "plot_command"]
+__all__ = ["plot_flight", "plot_observer_noise", "plot_compare", "FIGURES", "flight_window", "truth_at",
+           "baro_relative", "add_arguments", "run", "main", "plot_command", "compare_command"]
 
 # file stem of each figure, in paper order
 FIGURES = {
@@ -286,13 +286,20 @@ def plot_observer_noise(
 # ------------------------------------------------------------------------------------------
 # command line: `mavtool plot`
 def add_arguments(ap: Any) -> None:
-    ap.add_argument("log", help="flight log (.ulg), or a directory (its newest .ulg)")
+    ap.add_argument("log", nargs="?", help="flight log (.ulg), or a directory (its newest .ulg)")
     ap.add_argument("--truth", metavar="CSV", help="the simulator's ground-truth CSV (sim-bridge --log)")
     ap.add_argument("-o", "--out", metavar="DIR", default="figures", help="output directory (default: figures)")
     ap.add_argument("--mass", type=float, metavar="KG", help="true mass for Fig. 8/9 when there is no truth CSV")
     ap.add_argument("--observer", action="append", default=[], metavar="LABEL=LOG[,CSV]",
                     help="another flight for the Fig. 10 comparison (e.g. another noise level); repeatable")
     ap.add_argument("--title", help="text added to every figure title")
+    ap.add_argument("--compare", action="append", default=[], metavar="LABEL=SOURCE",
+                    help="overlay another flight on the same axes (repeatable): LABEL=LOG[,CSV], or with "
+                         "--scenario LABEL=CONTROLLER[:NAME=VALUE,...] flown in-process (two controllers, two gain sets)")
+    ap.add_argument("--scenario", metavar="FILE.toml",
+                    help="fly each --compare in-process on this scenario (its setpoints, through the fc's stack)")
+    ap.add_argument("--duration", type=float, metavar="S", help="in-process flights: seconds of the scenario flown")
+    ap.add_argument("--figures", metavar="N,N", help="only these figures (e.g. 2,3,8; default all)")
 
 
 def _parse_observer(spec: str) -> tuple[str, str, str | None]:
@@ -329,13 +336,216 @@ def plot_command(log: str, out_dir: str = "figures", truth: str | None = None,
     return paths
 
 
+# ------------------------------------------------------------------------------------------
+# overlays: two (or more) flights on the same axes of each figure
+_C_FLIGHTS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink")
+
+
+def plot_compare(
+    flights: Sequence[tuple[str, dict[str, np.ndarray], dict[str, np.ndarray] | None]],
+    out_dir: str | os.PathLike,
+    *,
+    figures: Sequence[int] = tuple(FIGURES),
+    title: str | None = None,
+    dpi: int = 110,
+) -> list[Path]:
+    """The paper's figures with every flight of ``flights`` ((label, log, truth) as plot_flight takes
+    them: two controllers, two gain sets, ...) overlaid on the same axes, one colour per flight: the
+    true value (the estimate when there is no truth) solid, the flight's own reference dashed.
+    Files ``<figure stem>_compare.png`` in ``out_dir``; returns their paths (paper order)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if len(flights) < 1:
+        raise ValueError("nothing to compare")
+    data = []
+    for label, log, truth in flights:
+        if len(log.get("t", ())) == 0:
+            raise ValueError(f"{label}: the flight log holds no records")
+        w = flight_window(log)
+        t = np.asarray(log["t"], dtype=float)[w]
+        L = {k: np.asarray(v)[w] for k, v in log.items() if hasattr(v, "__len__") and len(v) == len(w)}
+        if "flying" in L and L["flying"].any():
+            idle = ~L["flying"].astype(bool)
+            for k in ("x_d", "y_d", "z_d", "roll_d", "pitch_d", "yaw_d"):
+                if k in L:
+                    L[k] = np.where(idle, np.nan, L[k].astype(float))
+        T = {k: truth_at(truth, t, k) for k in ("z", "roll", "pitch", "mass", "w1", "w2", "w3", "w4")}
+        data.append((label, t, L, T, log, truth))
+    suffix = f" - {title}" if title else ""
+    paths: list[Path] = []
+
+    def val(L, T, key):  # truth first (judged on it), else the estimate
+        return T.get(key) if T.get(key) is not None else L[key]
+
+    def panel(a, key_fn, ylabel, ref_fn=None):
+        for i, (label, t, L, T, _, _) in enumerate(data):
+            c = _C_FLIGHTS[i % len(_C_FLIGHTS)]
+            y = key_fn(L, T)
+            if y is not None:
+                a.plot(t, y, color=c, lw=1.0, label=label)
+            if ref_fn is not None:
+                r = ref_fn(L, T)
+                if r is not None:
+                    a.plot(t, r, color=c, lw=0.9, ls="--", alpha=0.7, label=f"{label} reference")
+        _finish(a, ylabel)
+
+    def save(num: int, fig) -> None:
+        paths.append(_save(fig, out, f"{FIGURES[num]}_compare", dpi))
+
+    names = ", ".join(d[0] for d in data)
+    if 2 in figures:
+        fig, ax = _figure(2, 1)
+        panel(ax[0, 0], lambda L, T: -val(L, T, "z"), "altitude z, up (m)", lambda L, T: -L["z_d"])
+        panel(ax[1, 0], lambda L, T: L["U1"], "U1 (N)")
+        ax[1, 0].set_xlabel("time (s)")
+        fig.suptitle(f"Fig. 2. Altitude tracking and its control signal: {names}{suffix}")
+        save(2, fig)
+    for num, angle, u_key, u_label in ((3, "pitch", "U3", "U3 pitch torque (N m)"),
+                                       (4, "roll", "U2", "U2 roll torque (N m)")):
+        if num in figures:
+            fig, ax = _figure(2, 1)
+            panel(ax[0, 0], lambda L, T, k=angle: val(L, T, k), f"{angle} (rad)", lambda L, T, k=angle: L[f"{k}_d"])
+            panel(ax[1, 0], lambda L, T, k=u_key: L[k], u_label)
+            ax[1, 0].set_xlabel("time (s)")
+            fig.suptitle(f"Fig. {num}. {angle.capitalize()} tracking and its control signal: {names}{suffix}")
+            save(num, fig)
+    if 5 in figures:
+        fig, ax = _figure(2, 2, size=(9.0, 6.0))
+        for i in range(4):
+            a = ax[i // 2, i % 2]
+            k = f"w{i + 1}"
+            panel(a, lambda L, T, k=k: np.abs(T[k]) if T.get(k) is not None else L[k], "rotor speed (rad/s)")
+            a.set_title(f"rotor {i + 1}", fontsize="medium")
+            if i >= 2:
+                a.set_xlabel("time (s)")
+        fig.suptitle(f"Fig. 5. The four rotor speeds: {names}{suffix}")
+        save(5, fig)
+    if 6 in figures:
+        fig, ax = _figure(1, 1, size=(8.0, 4.0))
+        panel(ax[0, 0], lambda L, T: L["s_z"], "S_z (m/s)")
+        ax[0, 0].axhline(0.0, color="k", lw=0.5)
+        ax[0, 0].set_xlabel("time (s)")
+        fig.suptitle(f"Fig. 6. Sliding surface for altitude tracking: {names}{suffix}")
+        save(6, fig)
+    if 7 in figures:
+        fig, ax = _figure(2, 1)
+        for a, k, lab in ((ax[0, 0], "s_pitch", "S_theta (rad/s)"), (ax[1, 0], "s_roll", "S_phi (rad/s)")):
+            panel(a, lambda L, T, k=k: L[k], lab)
+            a.axhline(0.0, color="k", lw=0.5)
+        ax[1, 0].set_xlabel("time (s)")
+        fig.suptitle(f"Fig. 7. Sliding surfaces for pitch and roll tracking: {names}{suffix}")
+        save(7, fig)
+    for num, zoom in ((8, False), (9, True)):
+        if num in figures:
+            fig, ax = _figure(2, 1)
+            panel(ax[0, 0], lambda L, T: L["m_hat"], "mass (kg)")
+            label, t, L, T, _, _ = data[0]
+            if T.get("mass") is not None:
+                ax[0, 0].plot(t, T["mass"], color="k", lw=1.0, ls=":", label="m (true)")
+                ax[0, 0].legend(loc="best", fontsize="small")
+                if zoom:
+                    lo, hi = float(np.nanmin(T["mass"])), float(np.nanmax(T["mass"]))
+                    ax[0, 0].set_ylim(lo - 0.1 * hi, hi + 0.1 * hi)
+            panel(ax[1, 0], lambda L, T: L["s_z"], "S_z (m/s)")
+            ax[1, 0].set_xlabel("time (s)")
+            what = "Mass varying estimation" if zoom else "Mass estimation"
+            fig.suptitle(f"Fig. {num}. {what} and its sliding surface: {names}{suffix}")
+            save(num, fig)
+    if 10 in figures:
+        fig, ax = _figure(2, 1)
+        panel(ax[0, 0], lambda L, T: (-L["z"] - (-T["z"])) if T.get("z") is not None else None,
+              "observed - true altitude (m)")
+        panel(ax[1, 0], lambda L, T: L["alt_obs_err"], "baro - observed (m)")
+        ax[1, 0].set_xlabel("time (s)")
+        fig.suptitle(f"Fig. 10. Altitude sliding-mode observer error: {names}{suffix}")
+        save(10, fig)
+    return paths
+
+
+def _parse_figures(text: str | None) -> tuple[int, ...]:
+    if not text:
+        return tuple(FIGURES)
+    try:
+        nums = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise ValueError(f"--figures: expected numbers like 2,3,8, got {text!r}") from None
+    bad = [n for n in nums if n not in FIGURES]
+    if bad:
+        raise ValueError(f"--figures: no figure {bad[0]} (the paper's are {min(FIGURES)}..{max(FIGURES)})")
+    return nums
+
+
+def _inprocess_flight(scenario: str, source: str, duration: float | None):
+    """One in-process flight of ``scenario`` (its setpoints flown through the fc's own stack, as a
+    campaign flies them) for ``source`` = ``CONTROLLER[:NAME=VALUE,...]``. Returns (log, truth)."""
+    import tomllib
+
+    from mavlink_tools.campaign.controllers import CONTROLLERS
+    from mavlink_tools.campaign.flight import FlightSpec, fly
+    from mavlink_tools.campaign.spec import parse_param_assignments
+
+    ctrl, _, rest = source.partition(":")
+    if ctrl not in CONTROLLERS:
+        raise ValueError(f"--compare {source!r}: unknown controller {ctrl!r} (known: {', '.join(CONTROLLERS)})")
+    params = parse_param_assignments([x for x in rest.split(",") if x.strip()])
+    p = Path(scenario)
+    try:
+        data = tomllib.loads(p.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"--scenario {p}: {exc}") from None
+    dur = duration if duration is not None else float(data.get("duration", 30.0))
+    data["duration"] = dur
+    row = fly(FlightSpec(flight=0, controller=ctrl, seed=int(data.get("seed", 1)), scenario=data,
+                         params=params, duration_s=dur, source=str(p)), keep_trace=True)
+    tr = row["trace"]
+    return tr.fc, tr.truth
+
+
+def compare_command(log: str | None, compare: Sequence[str], out_dir: str = "figures", truth: str | None = None,
+                    scenario: str | None = None, duration: float | None = None, figures: str | None = None,
+                    title: str | None = None) -> list[Path]:
+    """``mavtool plot [LOG] --compare LABEL=SOURCE ...``: with ``scenario`` each SOURCE is
+    ``CONTROLLER[:NAME=VALUE,...]`` flown in-process on it, else ``LOG[,CSV]`` (a flight log and its
+    truth CSV). ``log`` (optional with a scenario) is the first flight."""
+    from mavlink_tools.logs import LogError, latest_log, load_flight, load_truth_csv
+
+    flights = []
+    if log:
+        lp = Path(log)
+        if lp.is_dir():
+            lp = latest_log(lp)
+        if not lp.exists():
+            raise LogError(f"{lp}: no such file")
+        flights.append((title or lp.stem, load_flight(lp), load_truth_csv(truth) if truth else None))
+    for item in compare:
+        label, sep, src = item.partition("=")
+        if not sep or ":" in label or "," in label:  # no label: that '=' is a parameter's
+            src = item
+            label = item if scenario else Path(item.split(",")[0]).stem
+        if scenario:
+            fc, tr = _inprocess_flight(scenario, src, duration)
+            flights.append((label, fc, tr))
+        else:
+            logp, _, csvp = src.partition(",")
+            flights.append((label, load_flight(logp), load_truth_csv(csvp) if csvp else None))
+    if len(flights) < 2:
+        raise ValueError("--compare: give at least two flights (LOG plus one --compare, or two --compare)")
+    return plot_compare(flights, out_dir, figures=_parse_figures(figures), title=title)
+
+
 def run(ns: Any) -> int:
     import sys
 
     from mavlink_tools.logs import LogError
 
     try:
-        paths = plot_command(ns.log, ns.out, ns.truth, ns.observer, ns.mass, ns.title)
+        if ns.compare:
+            paths = compare_command(ns.log, ns.compare, ns.out, ns.truth, ns.scenario, ns.duration, ns.figures,
+                                    ns.title)
+        elif not ns.log:
+            raise ValueError("give a flight log (or --compare flights)")
+        else:
+            paths = plot_command(ns.log, ns.out, ns.truth, ns.observer, ns.mass, ns.title)
     except (LogError, ValueError) as exc:
         print(f"mavtool plot: {exc}", file=sys.stderr)
         return 1
