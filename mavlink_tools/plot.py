@@ -475,19 +475,24 @@ def _parse_figures(text: str | None) -> tuple[int, ...]:
     return nums
 
 
-def _inprocess_flight(scenario: str, source: str, duration: float | None):
-    """One in-process flight of ``scenario`` (its setpoints flown through the fc's own stack, as a
-    campaign flies them) for ``source`` = ``CONTROLLER[:NAME=VALUE,...]``. Returns (log, truth)."""
-    import tomllib
-
+def _inprocess_source(source: str) -> tuple[str, dict]:
+    """``CONTROLLER[:NAME=VALUE,...]`` -> (controller, params), checked (ValueError naming it)."""
     from mavlink_tools.campaign.controllers import CONTROLLERS
-    from mavlink_tools.campaign.flight import FlightSpec, fly
     from mavlink_tools.campaign.spec import parse_param_assignments
 
     ctrl, _, rest = source.partition(":")
     if ctrl not in CONTROLLERS:
         raise ValueError(f"--compare {source!r}: unknown controller {ctrl!r} (known: {', '.join(CONTROLLERS)})")
-    params = parse_param_assignments([x for x in rest.split(",") if x.strip()])
+    return ctrl, parse_param_assignments([x for x in rest.split(",") if x.strip()])
+
+
+def _inprocess_flight(scenario: str, ctrl: str, params: dict, duration: float | None):
+    """One in-process flight of ``scenario`` (its setpoints flown through the fc's own stack, as a
+    campaign flies them). Returns (log, truth)."""
+    import tomllib
+
+    from mavlink_tools.campaign.flight import FlightSpec, fly
+
     p = Path(scenario)
     try:
         data = tomllib.loads(p.read_text())
@@ -517,20 +522,24 @@ def compare_command(log: str | None, compare: Sequence[str], out_dir: str = "fig
         if not lp.exists():
             raise LogError(f"{lp}: no such file")
         flights.append((title or lp.stem, load_flight(lp), load_truth_csv(truth) if truth else None))
+    items = []
     for item in compare:
         label, sep, src = item.partition("=")
         if not sep or ":" in label or "," in label:  # no label: that '=' is a parameter's
             src = item
             label = item if scenario else Path(item.split(",")[0]).stem
+        items.append((label, _inprocess_source(src) if scenario else src))  # all checked before any flight
+    if len(flights) + len(items) < 2:
+        raise ValueError("--compare: give at least two flights (LOG plus one --compare, or two --compare)")
+    figs = _parse_figures(figures)
+    for label, src in items:
         if scenario:
-            fc, tr = _inprocess_flight(scenario, src, duration)
+            fc, tr = _inprocess_flight(scenario, src[0], src[1], duration)
             flights.append((label, fc, tr))
         else:
             logp, _, csvp = src.partition(",")
             flights.append((label, load_flight(logp), load_truth_csv(csvp) if csvp else None))
-    if len(flights) < 2:
-        raise ValueError("--compare: give at least two flights (LOG plus one --compare, or two --compare)")
-    return plot_compare(flights, out_dir, figures=_parse_figures(figures), title=title)
+    return plot_compare(flights, out_dir, figures=figs, title=title)
 
 
 def run(ns: Any) -> int:

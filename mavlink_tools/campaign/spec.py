@@ -449,9 +449,15 @@ def parse_spec(data: dict, path: Path) -> CampaignSpec:
 
     samp = _table(data.get("sample", {}), "sample")
     dists = []
+    probe = copy_data(base)
     for key, v in samp.items():
         _check_key(key)
         dists.append(_dist(key, v))
+        if dists[-1].target == "scenario":
+            try:
+                set_path(probe, key, 0.0)  # the path exists in the profile (event[i], tables)
+            except ValueError as exc:
+                raise SpecError(f'sample."{key}": {exc}') from None
 
     env_t = _table(data.get("envelope", {}), "envelope", set(Envelope.__dataclass_fields__))
     env = Envelope(**{k: _number(v, f"envelope.{k}") for k, v in env_t.items()})

@@ -72,7 +72,10 @@ def score(rows: list[dict], metric: str) -> tuple[float, float, float]:
 
 def tune(spec: CampaignSpec, out_dir: Path | str, trials: int, metric: str, controller: str = "asmc",
          scheduler: str | None = None, workers: int | None = None, progress: bool | None = None,
-         say=print) -> dict:
+         say=print, cluster=None) -> dict:
+    """Run the tuning (``cluster``: an open runner.Cluster to use instead of starting one)."""
+    from contextlib import nullcontext
+
     import optuna
 
     from mavlink_tools.campaign import tomlw
@@ -98,7 +101,7 @@ def tune(spec: CampaignSpec, out_dir: Path | str, trials: int, metric: str, cont
     if finished:
         say(f"resuming: {len(finished)} of {trials} trials already in {out / 'tune.db'}")
     rate = float(spec.base.get("rate_hz", 500.0))
-    with Cluster(scheduler, workers) as cl:
+    with (Cluster(scheduler, workers) if cluster is None else nullcontext(cluster)) as cl:
         nw = cl.workers
         b = batch_size(spec.n_samples, (spec.duration + LAND_EST_S) * rate, nw, spec.batch)
         say(f"tuning {controller} on {len(space)} parameters for the p95 of {metric}: {todo} trials x "
