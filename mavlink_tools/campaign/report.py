@@ -36,10 +36,13 @@ def _figure(nrows: int, ncols: int, size, right: float = 0.97):
     return fig, axes
 
 
-def _edges(vals, n: int, categorical: bool):
+def _edges(vals, n: int, categorical: bool, span: tuple | None = None):
     import numpy as np
 
     v = np.asarray(vals, dtype=float)
+    if span is not None and not categorical:  # a uniform distribution: bins over its whole range
+        e = np.linspace(span[0], span[1], n + 1)
+        return e, (e[1:] + e[:-1]) / 2
     if categorical:
         u = np.unique(v)
         if len(u) == 1:
@@ -54,9 +57,21 @@ def _edges(vals, n: int, categorical: bool):
     return e, (e[1:] + e[:-1]) / 2
 
 
+def _dist_of(spec, col: str):
+    for d in spec.dists:
+        if col in d.columns():
+            return d
+    return None
+
+
 def _is_grid(spec, col: str) -> bool:
-    key = col.split("[")[0] if col.endswith("]") else col
-    return any(d.key == key and d.kind in ("grid", "choice") for d in spec.dists)
+    d = _dist_of(spec, col)
+    return d is not None and d.kind in ("grid", "choice")
+
+
+def _span(spec, col: str):
+    d = _dist_of(spec, col)
+    return d.args if d is not None and d.kind == "uniform" and d.args[1] > d.args[0] else None
 
 
 def robustness_maps(spec, rows: list[dict], metric: str) -> str | None:
@@ -69,7 +84,7 @@ def robustness_maps(spec, rows: list[dict], metric: str) -> str | None:
     ctrls = list(spec.controllers)
     if len(keys) == 1:
         k = keys[0]
-        ex, centers = _edges([r[k] for r in rows], spec.report.bins, _is_grid(spec, k))
+        ex, centers = _edges([r[k] for r in rows], spec.report.bins, _is_grid(spec, k), _span(spec, k))
         fig, ax = _figure(1, 2, (11.0, 4.0))
         for j, c in enumerate(ctrls):
             rs = [r for r in rows if r["controller"] == c]
@@ -89,8 +104,8 @@ def robustness_maps(spec, rows: list[dict], metric: str) -> str | None:
             a.legend(fontsize="small")
         return _png(fig)
     kx, ky = keys
-    ex, cx = _edges([r[kx] for r in rows], spec.report.bins, _is_grid(spec, kx))
-    ey, cy = _edges([r[ky] for r in rows], spec.report.bins, _is_grid(spec, ky))
+    ex, cx = _edges([r[kx] for r in rows], spec.report.bins, _is_grid(spec, kx), _span(spec, kx))
+    ey, cy = _edges([r[ky] for r in rows], spec.report.bins, _is_grid(spec, ky), _span(spec, ky))
     grids = {}
     for c in ctrls:
         rs = [r for r in rows if r["controller"] == c]
@@ -165,12 +180,23 @@ def histograms(spec, rows: list[dict], metrics: tuple[str, ...]) -> str | None:
     return _png(fig)
 
 
+def _severity(r: dict) -> int:
+    """Failures by the verdict's order (errors, crashes, failsafes, envelope, ...), successes last."""
+    from mavlink_tools.campaign.flight import REASONS
+
+    if r["success"]:
+        return len(REASONS)
+    f = r.get("failure") or ""
+    return next((i for i, x in enumerate(REASONS) if f.startswith(x)), len(REASONS) - 1)
+
+
 def worst_flights(spec, rows: list[dict], metric: str, k: int) -> list[dict]:
-    """Per controller the k worst rows: failed flights first, then by the metric, largest first."""
+    """Per controller the k worst rows: failed flights first (crashes before failsafes before leaving
+    the envelope), then by the metric, largest first."""
     out = []
     for c in spec.controllers:
         rs = [r for r in rows if r["controller"] == c]
-        rs.sort(key=lambda r: (bool(r["success"]), -_f(r.get(metric)) if r.get(metric) is not None else 0.0,
+        rs.sort(key=lambda r: (_severity(r), -_f(r.get(metric)) if r.get(metric) is not None else 0.0,
                                r["flight"]))
         out += rs[:k]
     return out
@@ -248,7 +274,7 @@ def write_report(spec, rows: list[dict], summ: dict, out_dir: Path, metrics: tup
                           html.escape(r.get("failure") or ""), _fmt(r.get(metric)),
                           "<br>".join(f"{html.escape(c)} = {_fmt(r.get(c))}" for c in scols) or "-",
                           f"<pre>{html.escape(cmd)}</pre><pre>{html.escape(inproc)}</pre>"])
-        parts += [f"<h2>Worst flights (failures first, then the largest {html.escape(metric)})</h2>",
+        parts += [f"<h2>Worst flights (failures first, worst kind first; then the largest {html.escape(metric)})</h2>",
                   "<p>Each replays with the exact sampled scenario, airframe and parameters (files under "
                   "<code>replay/</code>): in SITL with the first command (fly the profile with any ground "
                   "station), or bit for bit in-process with the second.</p>",

@@ -52,7 +52,8 @@ def schema(spec, metrics: tuple[str, ...]):
         if d.kind in ("choice", "grid"):
             flat = [x for v in d.args for x in (v if isinstance(v, list) else [v])]
             t = pa.string() if all(isinstance(x, str) for x in flat) else \
-                pa.bool_() if all(isinstance(x, bool) for x in flat) else pa.float64()
+                pa.bool_() if all(isinstance(x, bool) for x in flat) else \
+                pa.int64() if all(isinstance(x, int) for x in flat) else pa.float64()
         else:
             t = pa.float64()
         fields += [pa.field(c, t) for c in d.columns()]

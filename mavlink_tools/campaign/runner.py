@@ -144,6 +144,7 @@ class Cluster:
             except (OSError, TimeoutError) as exc:
                 raise ConnectionError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from None
         else:
+            import dask
             from distributed import LocalCluster
 
             # the workers must import this checkout (not another install): they inherit sys.path[0]
@@ -151,9 +152,12 @@ class Cluster:
             pp = os.environ.get("PYTHONPATH", "")
             if root not in pp.split(os.pathsep):
                 os.environ["PYTHONPATH"] = root + (os.pathsep + pp if pp else "")
-            self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                        silence_logs=logging.ERROR, memory_limit=0)
+            # no statistical profiler in the workers: sampling the task's Python stack every 10 ms
+            # costs pure-Python flights several per cent (the nannies pass this config on)
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
+                                            host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                            silence_logs=logging.ERROR, memory_limit=0)
             self.client = Client(self.cluster, set_as_default=False)
         try:
             self.client.wait_for_workers(1, timeout=60)

@@ -109,8 +109,18 @@ class Dist:
 
 
 def _plain(v):
-    return [float(x) for x in v] if isinstance(v, list) else (float(v) if isinstance(v, (int, float))
-                                                              and not isinstance(v, bool) else v)
+    """A value as it goes into the scenario: lists copied, everything else as parsed (ints stay
+    ints: ``motor = 2`` must be an integer; the parser made a list of numbers all floats if any was)."""
+    return list(v) if isinstance(v, list) else v
+
+
+def _normalise(vals: list) -> tuple:
+    """choice / grid values: numbers all float when any is a float (one column type), else as given."""
+    flat = [x for v in vals for x in (v if isinstance(v, list) else [v])]
+    if any(isinstance(x, float) for x in flat) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                       for x in flat):
+        return tuple([float(x) for x in v] if isinstance(v, list) else float(v) for v in vals)
+    return tuple(vals)
 
 
 @dataclass(frozen=True)
@@ -377,7 +387,7 @@ def _dist(key: str, v) -> Dist:
             raise SpecError(f"{where}.{kind}: values must be all numbers, all strings or all booleans")
     if kind == "grid" and len(set(json.dumps(x) for x in a)) != len(a):
         raise SpecError(f"{where}.grid: repeated values")
-    return Dist(key, kind, tuple(a), shape)
+    return Dist(key, kind, _normalise(a), shape)
 
 
 def _check_key(key: str) -> None:
