@@ -3,7 +3,6 @@ flight seam (light and full recording agree), trace export, tune's score, the li
 import. No Dask here (tests/test_campaign_dask.py runs the clusters)."""
 from __future__ import annotations
 
-import json
 import math
 import subprocess
 import sys
@@ -277,5 +276,4 @@ def test_plot_compare_two_gain_sets(tmp_path, capsys):
 def test_bench_param_option_is_checked():
     out = subprocess.run([sys.executable, "-m", "bench", "--param", "ASMC_GAMMA=9"], capture_output=True,
                          text=True, cwd=ROOT, timeout=60)
-    assert out.returncode == 2 and "ASMC_GAMMA" in out.stderr and "outside" in out.stderr
-    assert not json.loads("[]")  # (no bench run: the bad value stops it before any flight)
+    assert out.returncode == 2 and "ASMC_GAMMA" in out.stderr and "outside" in out.stderr  # before any flight

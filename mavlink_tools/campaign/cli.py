@@ -92,7 +92,10 @@ def _summary_lines(summ: dict, metric: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ns = build_parser().parse_args(argv)
+    ap = build_parser()
+    ns = ap.parse_args(argv)
+    if getattr(ns, "scheduler", None) and getattr(ns, "workers", None):
+        ap.error("--workers sizes the embedded cluster; with --scheduler the cluster's own workers run")
     from fc.airframe import ConfigError
 
     from mavlink_tools.campaign.results import ResumeError

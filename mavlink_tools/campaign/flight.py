@@ -132,10 +132,7 @@ def build(spec: FlightSpec):
     from sim_bridge.scenario import parse_scenario
 
     sc = parse_scenario(spec.scenario)
-    try:
-        believed = vehicle_from_table(spec.airframe, where="fc.airframe", base=Vehicle(geometry=sc.vehicle.geometry))
-    except ConfigError:
-        raise
+    believed = vehicle_from_table(spec.airframe, where="fc.airframe", base=Vehicle(geometry=sc.vehicle.geometry))
     try:
         ctrl = controller_def(spec.controller)
     except KeyError as exc:
