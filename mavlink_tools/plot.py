@@ -566,9 +566,13 @@ def run(ns: Any) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="mavtool plot", description="The paper's Fig. 2-10 from a flight log.")
+    ap = argparse.ArgumentParser(prog="mavtool plot", description="The paper's Fig. 2-10 from a flight log "
+                                 "(or several flights overlaid: --compare).")
     add_arguments(ap)
-    return run(ap.parse_args(argv))
+    ns = ap.parse_args(argv)
+    if not ns.log and not ns.compare:
+        ap.error("the following arguments are required: log (or --compare flights)")
+    return run(ns)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -37,7 +37,6 @@ def run_campaign(spec: CampaignSpec, out_dir: Path | str, scheduler: str | None 
     metrics = metric_names()
     check_metric(spec.report.metric, metrics, "report.metric")
     plan = spec.plan()
-    out.mkdir(parents=True, exist_ok=True)
     store = PartStore(out, spec.digest(), str(spec.path), fresh=fresh)
     done = store.done_keys()
     todo = [f for f in plan if (f.flight, f.controller) not in done]
@@ -68,6 +67,7 @@ def run_campaign(spec: CampaignSpec, out_dir: Path | str, scheduler: str | None 
                 run_flights(cl, todo, b, on_batch, prog, info)
             finally:
                 prog.close()
+    out.mkdir(parents=True, exist_ok=True)
     rows, summ = merge(spec, store, out, metrics)
     complete = len(rows) == len(plan)
     _write_info(spec, out, info, rows, complete)

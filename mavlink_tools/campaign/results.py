@@ -86,13 +86,18 @@ class PartStore:
             if old.get("digest") != digest:
                 raise ResumeError(f"{self.dir}: holds results of another campaign (spec {old.get('spec')!r}, "
                                   f"digest {old.get('digest')}); run with --fresh to discard them, or use another -o")
-        self.dir.mkdir(parents=True, exist_ok=True)
-        if not man.exists():
-            man.write_text(json.dumps({"digest": digest, "spec": spec_path}) + "\n")
+        self._manifest = {"digest": digest, "spec": spec_path}
         self._seq = max([int(p.stem.split("-")[1]) for p in self.parts()] + [-1]) + 1
 
     def parts(self) -> list[Path]:
-        return sorted(self.dir.glob("part-*.parquet"))
+        return sorted(self.dir.glob("part-*.parquet")) if self.dir.is_dir() else []
+
+    def _open(self) -> None:
+        """Create the directory and its manifest with the first part (nothing is written before)."""
+        man = self.dir / "manifest.json"
+        if not man.exists():
+            self.dir.mkdir(parents=True, exist_ok=True)
+            man.write_text(json.dumps(self._manifest) + "\n")
 
     def done_keys(self) -> set[tuple[int, str]]:
         import pyarrow.parquet as pq
@@ -107,6 +112,7 @@ class PartStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
+        self._open()
         names = set(sch.names)
         table = pa.Table.from_pylist([{k: v for k, v in r.items() if k in names} for r in rows], schema=sch)
         path = self.dir / f"part-{self._seq:06d}.parquet"
