@@ -28,7 +28,8 @@ def run_campaign(spec: CampaignSpec, out_dir: Path | str, scheduler: str | None 
                  fresh: bool = False, progress: bool | None = None, say=print, cluster=None,
                  report: bool = True) -> dict:
     """Fly the campaign (resuming what ``out_dir`` already holds), merge and write every output.
-    Returns {"rows", "summary", "info", "complete"}."""
+    Returns {"rows", "summary", "info", "complete", "replays"} (replays: the report's worst flights,
+    (controller, flight, failure, SITL replay command), worst first per controller)."""
     from mavlink_tools.campaign.flight import metric_names
     from mavlink_tools.campaign.results import PartStore, flatten_sample, merge, schema
     from mavlink_tools.campaign.runner import LAND_EST_S, Cluster, Progress, RunInfo, batch_size, run_flights
@@ -71,11 +72,12 @@ def run_campaign(spec: CampaignSpec, out_dir: Path | str, scheduler: str | None 
     rows, summ = merge(spec, store, out, metrics)
     complete = len(rows) == len(plan)
     _write_info(spec, out, info, rows, complete)
+    replays: list = []
     if report:
         from mavlink_tools.campaign.report import write_report
 
-        write_report(spec, rows, summ, out, metrics, info)
-    return {"rows": rows, "summary": summ, "info": info, "complete": complete}
+        write_report(spec, rows, summ, out, metrics, info, replays)
+    return {"rows": rows, "summary": summ, "info": info, "complete": complete, "replays": replays}
 
 
 def _write_info(spec: CampaignSpec, out: Path, info, rows: list[dict], complete: bool) -> None:

@@ -132,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
                 oh = "" if info.overhead is None else f", scheduling overhead {info.overhead:.1%}"
                 _say(f"{info.ran} flights in {info.wall_s:.1f} s ({info.ran / info.wall_s:.2f} flights/s, "
                      f"{info.steps / info.wall_s:.0f} steps/s on {info.workers} workers{oh})")
+            seen = set()
+            for ctrl, flight, failure, cmd in res["replays"]:
+                if ctrl not in seen:  # the worst flight of each controller, replayable in SITL
+                    seen.add(ctrl)
+                    _say(f"worst {ctrl} flight {flight} ({failure or 'success'}): {cmd}")
             _say(f"wrote {out / 'results.parquet'}, {out / 'summary.json'}"
                  + ("" if ns.no_report else f", {out / 'report.html'}"))
             status = EXIT_OK

@@ -218,7 +218,10 @@ def _table(head, rows) -> str:
     return f"<table><thead><tr>{h}</tr></thead><tbody>{b}</tbody></table>"
 
 
-def write_report(spec, rows: list[dict], summ: dict, out_dir: Path, metrics: tuple[str, ...], info=None) -> Path:
+def write_report(spec, rows: list[dict], summ: dict, out_dir: Path, metrics: tuple[str, ...], info=None,
+                 replays: list | None = None) -> Path:
+    """Write report.html; ``replays`` (a list) receives (controller, flight, failure, SITL command)
+    of every worst flight listed, worst first per controller."""
     from mavlink_tools.campaign.api import flight_spec_of, write_replay
     from mavlink_tools.campaign.results import failure_counts
 
@@ -268,6 +271,8 @@ def write_report(spec, rows: list[dict], summ: dict, out_dir: Path, metrics: tup
         for r in worst:
             fs = flight_spec_of(spec, r["flight"], r["controller"])
             _, cmd = write_replay(fs, out, str(spec.path))
+            if replays is not None:
+                replays.append((r["controller"], r["flight"], r.get("failure") or "", cmd))
             inproc = (f"mavtool campaign replay {spec.path} --flight {r['flight']} --controller {r['controller']} "
                       f"--csv flight-{r['flight']}-{r['controller']}.csv")
             wrows.append([str(r["flight"]), html.escape(r["controller"]), _fmt(r["success"]),
