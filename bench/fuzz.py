@@ -91,7 +91,7 @@ class Hostile:
     def _random_msg(self, mid: int):
         cls = mavlink.mavlink_map[mid]
         args = []
-        for name, ftype, alen in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
+        for _name, ftype, alen in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths):
             if alen and ftype == "char":
                 args.append(self.rng.randbytes(alen))
             elif alen:

@@ -111,8 +111,9 @@ def fuzz(target: FuzzTarget, n: int, seed: int = 1, rate: float = 8000.0, pump=N
     flood_sock.bind(("127.0.0.1", 0))
     captured = None
     if target.signed_gcs is not None and target.signed_key is not None:
-        from fc.signing import now_timestamp, sign_frame
         from pymavlink.dialects.v20 import common as mavlink
+
+        from fc.signing import now_timestamp, sign_frame
 
         e = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         frame = bytes(e.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0).pack(e))

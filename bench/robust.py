@@ -89,10 +89,11 @@ def _stop(p: subprocess.Popen, timeout: float = 10.0) -> int:
 
 
 def sitl_fuzz(n: int, seed: int) -> dict:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from fc.signing import now_timestamp, sign_frame
     from mavlink_tools.client import Vehicle
     from mavlink_tools.launch import free_port
-    from fc.signing import now_timestamp, sign_frame
-    from pymavlink.dialects.v20 import common as mavlink
 
     ML = mavlink
     tmp = Path(tempfile.mkdtemp(prefix="robust-"))
@@ -398,10 +399,11 @@ def realtime_sensor_loss(rate_hz: float = 250.0, loss_after_s: float = 6.0) -> d
     """A real-time simulator in this process (World stepped on the wall clock with the last controls
     received, as `sim-bridge --realtime`) serving the real `fc --sitl --realtime`; it stops sending
     HIL_SENSOR (and GPS) at ``loss_after_s`` of flight and keeps integrating. Judged by its truth."""
+    from pymavlink.dialects.v20 import common as mavlink
+
     from fc.links import hil
     from mavlink_tools.launch import free_port
     from sim_bridge.world import World
-    from pymavlink.dialects.v20 import common as mavlink
 
     ML = mavlink
     sc = hover_scenario(HOVER_SCENARIO)
@@ -530,7 +532,7 @@ def envelope() -> list[dict]:
         r = Rig(hover_scenario(HOVER_SCENARIO, events=evs))
         r.take_off(1.0, settle_s=0.0)
         r.run(max(0.0, 8.0 - r.t))
-        r.run(25.0, lambda: not r.c.armed)
+        r.run(25.0, lambda r=r: not r.c.armed)
         r.run(0.5)
         tr = r.track
         i0 = next(i for i, t in enumerate(tr.t) if t >= 8.0)

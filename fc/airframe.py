@@ -41,7 +41,7 @@ class Vehicle:
     """Rigid-body quadrotor parameters. Defaults: Table I, plus the limits the paper leaves out."""
 
     mass: float = 0.486  # kg
-    l: float = 0.25  # m, centre of mass to rotor axis
+    l: float = 0.25  # noqa: E741 - m, centre of mass to rotor axis (the paper's and SPEC's name)
     Ixx: float = 3.82e-3  # kg m^2
     Iyy: float = 3.82e-3
     Izz: float = 7.65e-3
@@ -67,7 +67,7 @@ class Vehicle:
         return 4.0 * self.b * self.w_max * self.w_max
 
 
-def rotor_layout(geometry: str, l: float) -> tuple[Rotor, Rotor, Rotor, Rotor]:
+def rotor_layout(geometry: str, l: float) -> tuple[Rotor, Rotor, Rotor, Rotor]:  # noqa: E741
     """Rotor positions and spins, in motor order (HIL channels 0..3)."""
     if geometry == "plus":
         # eq. (7): 1 right, 2 rear, 3 left, 4 front; 1 and 3 CCW

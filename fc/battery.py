@@ -112,7 +112,7 @@ class BatteryParams:
     emergen_thr: float = 0.05
 
     @classmethod
-    def from_store(cls, store: ParamStore) -> "BatteryParams":
+    def from_store(cls, store: ParamStore) -> BatteryParams:
         g = store.get
         return cls(g("SIM_BAT_DRAIN"), g("SIM_BAT_MIN_PCT"), g("SIM_BAT_I_MAX"), int(round(g("BAT1_N_CELLS"))),
                    g("BAT1_V_CHARGED"), g("BAT1_V_EMPTY"), g("BAT1_V_LOAD_DROP"), g("BAT1_R_INTERNAL"),

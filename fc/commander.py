@@ -29,15 +29,46 @@ from fc import mission as M
 from fc.airframe import Vehicle
 from fc.envelope import Envelope
 from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable
-from fc.messages import (ControllerStatus, ControlMode, EstimatorStatus, Home, SensorSample, Setpoint,
-                         StateEstimate)
-from fc.modes import (ACCEPTED, DENIED, FAILED, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND,  # noqa: F401
-                      LANDED_TAKEOFF, MAIN_ACRO, MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL,
-                      MAIN_STABILIZED, MODE_ALIASES, MODE_BY_NUMBER, MODES, SEV_CRITICAL, SEV_ERROR, SEV_INFO,
-                      SEV_NOTICE, SEV_WARNING, STATE_ACTIVE, STATE_CRITICAL, STATE_STANDBY, SUB_LAND, SUB_LOITER,
-                      SUB_MISSION, SUB_RTL, SUB_TAKEOFF, TEMPORARILY_REJECTED, UNSUPPORTED, UNSUPPORTED_NAMES,
-                      custom_mode_of, mode_name, parse_mode_name)
 from fc.geometry import G, LocalFrame, wrap_pi
+from fc.messages import ControllerStatus, ControlMode, EstimatorStatus, Home, SensorSample, Setpoint, StateEstimate
+from fc.modes import (  # noqa: F401
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    LANDED_IN_AIR,
+    LANDED_LANDING,
+    LANDED_ON_GROUND,
+    LANDED_TAKEOFF,
+    MAIN_ACRO,
+    MAIN_ALTCTL,
+    MAIN_AUTO,
+    MAIN_MANUAL,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    MAIN_STABILIZED,
+    MODE_ALIASES,
+    MODE_BY_NUMBER,
+    MODES,
+    SEV_CRITICAL,
+    SEV_ERROR,
+    SEV_INFO,
+    SEV_NOTICE,
+    SEV_WARNING,
+    STATE_ACTIVE,
+    STATE_CRITICAL,
+    STATE_STANDBY,
+    SUB_LAND,
+    SUB_LOITER,
+    SUB_MISSION,
+    SUB_RTL,
+    SUB_TAKEOFF,
+    TEMPORARILY_REJECTED,
+    UNSUPPORTED,
+    UNSUPPORTED_NAMES,
+    custom_mode_of,
+    mode_name,
+    parse_mode_name,
+)
 from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, MissionRunner, Navigator
 from fc.ratelimit import TokenBucket
 
@@ -927,7 +958,7 @@ class Commander:
                 if act == 1:
                     self.event(SEV_CRITICAL, "Data link lost: HOLD, then LAND in "
                                f"{self.store.get('COM_DLL_LAND_T'):g} s")
-                    rec = fs.note("data_link_lost", now_us, wall, "HOLD then LAND")
+                    fs.note("data_link_lost", now_us, wall, "HOLD then LAND")
                     fs.active = fs.active or "data_link_lost"
                     self.runner.stop()
                     self._set_mode("HOLD")

@@ -24,8 +24,21 @@ import math
 from fc.airframe import Vehicle
 from fc.control import ControlChain
 from fc.estimation import Estimator
-from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ActuatorCommand, ControllerStatus,
-                         ControlMode, EstimatorStatus, GpsSample, SensorSample, Setpoint, StateEstimate, Wrench)
+from fc.messages import (
+    FIELDS_ACCEL,
+    FIELDS_BARO,
+    FIELDS_GYRO,
+    FIELDS_MAG,
+    ActuatorCommand,
+    ControllerStatus,
+    ControlMode,
+    EstimatorStatus,
+    GpsSample,
+    SensorSample,
+    Setpoint,
+    StateEstimate,
+    Wrench,
+)
 from fc.params import ParamStore
 
 DT_MIN_S = 1e-4  # dt outside [DT_MIN_S, DT_MAX_S] is clamped (a stalled or jittery link)

@@ -35,7 +35,6 @@ on loopback the kernel wakes the simulator inside ``sendto`` and often runs it o
 from __future__ import annotations
 
 import json
-import math
 import os
 import select
 import sys

@@ -32,9 +32,10 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 __all__ = [
     "LogField", "LOG_RECORD_SPEC", "FIELDS", "KEYS", "TOPIC", "FlightLogger", "TraceRecorder",
@@ -249,7 +250,7 @@ class UlogEncoder:
     @staticmethod
     def info(key: str, value: Any) -> bytes:
         t, b = _key_value(value)
-        k = f"{t} {key}".encode("utf-8")
+        k = f"{t} {key}".encode()
         return _msg("I", bytes([len(k)]) + k + b)
 
     @staticmethod
@@ -259,7 +260,7 @@ class UlogEncoder:
             t, b = "int32_t", struct.pack("<i", int(value))
         else:
             t, b = "float", struct.pack("<f", float(value))
-        k = f"{t} {name}".encode("utf-8")
+        k = f"{t} {name}".encode()
         return _msg("P", bytes([len(k)]) + k + b)
 
     @staticmethod
@@ -281,7 +282,7 @@ class UlogEncoder:
 
 def flight_filename(n: int, when: _dt.datetime | None = None) -> str:
     """``YYYY-mm-dd_HH-MM-SS_flightN.ulg`` (UTC wall-clock time of the start of the flight)."""
-    when = when or _dt.datetime.now(_dt.timezone.utc)
+    when = when or _dt.datetime.now(_dt.UTC)
     return f"{when:%Y-%m-%d_%H-%M-%S}_flight{n}.ulg"
 
 
@@ -401,7 +402,7 @@ class FlightLogger:
             "sys_os_name": "python",
             "time_ref_utc": 0,
             "flight_number": self._flight,
-            "log_start_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "log_start_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }
         info.update(self.info)
         head = UlogEncoder.file_start(now_us, self.params, info)
@@ -480,7 +481,7 @@ class FlightLogger:
 
     close = stop
 
-    def __enter__(self) -> "FlightLogger":
+    def __enter__(self) -> FlightLogger:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -35,8 +35,9 @@ import json
 import lzma
 import math
 import struct
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from pymavlink.dialects.v20 import common as _mavlink
 
@@ -231,7 +232,7 @@ class MAVLink_component_metadata_message(_mavlink.MAVLink_message):
         self.file_crc = int(file_crc) & 0xFFFFFFFF
         self.uri = uri
 
-    def pack(self, mav: "_mavlink.MAVLink", force_mavlink1: bool = False) -> bytes:
+    def pack(self, mav: _mavlink.MAVLink, force_mavlink1: bool = False) -> bytes:
         return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.file_crc, self.uri),
                           force_mavlink1=force_mavlink1)
 
@@ -300,7 +301,7 @@ class ComponentMetadata:
         """COMPONENT_METADATA, the answer to REQUEST_MESSAGE (512) p1 = 397 (ACK it ACCEPTED first)."""
         return MAVLink_component_metadata_message(time_boot_ms, self.file_crc, self.uri)
 
-    def packed(self, mav: "_mavlink.MAVLink", time_boot_ms: int) -> bytes:
+    def packed(self, mav: _mavlink.MAVLink, time_boot_ms: int) -> bytes:
         """The whole COMPONENT_METADATA frame as ``mav`` (the link's encoder: ids, sequence, signing)
         would send it."""
         return self.message(time_boot_ms).pack(mav)

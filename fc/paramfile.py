@@ -52,9 +52,10 @@ import struct
 import threading
 import time
 import tomllib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from fc.params import ParamError, ParamStore
 
@@ -283,7 +284,7 @@ class ParamSaver:
         self._io_lock = threading.Lock()  # one writer at a time: snapshots reach the disk in order
 
     # -- lifecycle -------------------------------------------------------------------------------
-    def start(self) -> "ParamSaver":
+    def start(self) -> ParamSaver:
         if self._started:
             return self
         self._started = True
@@ -304,7 +305,7 @@ class ParamSaver:
         if self._thread is not None:
             self._thread.join(timeout)
 
-    def __enter__(self) -> "ParamSaver":
+    def __enter__(self) -> ParamSaver:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

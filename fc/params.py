@@ -11,9 +11,8 @@ characters (the PARAM_VALUE limit), and every value is REAL32 on the wire.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Callable, Iterable
-
 
 PARAM_TYPES = ("FLOAT", "INT32")  # REAL32 and INT32 on the wire (MAV_PARAM_TYPE 9 and 6)
 

@@ -14,7 +14,7 @@ real-time timer without a new sample goes to :meth:`sensor_gap`.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from fc.airframe import Vehicle
 from fc.commander import Commander

@@ -16,8 +16,8 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported
 
 from pymavlink import mavutil  # noqa: E402
 
-from fc.modes import MODES, parse_mode_name  # noqa: E402
 from fc.mission import MissionItem  # noqa: E402
+from fc.modes import MODES, parse_mode_name  # noqa: E402
 
 ML = mavutil.mavlink
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
@@ -183,7 +183,7 @@ class Vehicle:
                 raise Timeout(f"timed out waiting for {what}")
             self.pump(min(0.05, max(0.0, end - time.monotonic())))
 
-    def connect(self, timeout: float | None = None) -> "Vehicle":
+    def connect(self, timeout: float | None = None) -> Vehicle:
         """Wait for an autopilot HEARTBEAT (component 1) and target it."""
         end = time.monotonic() + (self.timeout if timeout is None else timeout)
         while time.monotonic() < end:

@@ -61,7 +61,7 @@ class SitlStack:
         """pymavlink URL for a ground station listening where the fc sends."""
         return f"udpin:127.0.0.1:{self.gcs_port}"
 
-    def __enter__(self) -> "SitlStack":
+    def __enter__(self) -> SitlStack:
         self.start()
         return self
 

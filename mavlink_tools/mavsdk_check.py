@@ -34,7 +34,7 @@ async def _first(agen, pred, timeout: float, what: str):
                 return v
     try:
         return await asyncio.wait_for(run(), timeout)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         raise StepFailed(f"timed out after {timeout:g} s waiting for {what}") from None
 
 

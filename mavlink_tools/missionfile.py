@@ -16,8 +16,15 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fc.mission import (DO_COMMANDS, FRAME_GLOBAL, FRAME_GLOBAL_INT, GLOBAL_FRAMES, NAV_WAYPOINT, MissionItem,
-                        validate_item)
+from fc.mission import (
+    DO_COMMANDS,
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_INT,
+    GLOBAL_FRAMES,
+    NAV_WAYPOINT,
+    MissionItem,
+    validate_item,
+)
 
 
 class MissionFileError(ValueError):
@@ -114,7 +121,7 @@ def load_wpl(path: Path, text: str | None = None) -> MissionFile:
         rows.append((n, seq, cur, frame, cmd, vals, auto))
     home = None
     items: list[MissionItem] = []
-    for n, seq, cur, frame, cmd, vals, auto in rows:
+    for _n, seq, _cur, frame, cmd, vals, auto in rows:
         if seq == 0 and cmd == NAV_WAYPOINT and frame in (FRAME_GLOBAL, FRAME_GLOBAL_INT):
             home = (vals[4], vals[5], vals[6])
             continue

@@ -13,12 +13,14 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from mavlink_tools.plot import FIGURES, mass_change_times, plot_flight, truth_at, wrap_pi_array as _wrap
+from mavlink_tools.plot import FIGURES, mass_change_times, plot_flight, truth_at
+from mavlink_tools.plot import wrap_pi_array as _wrap
 
 __all__ = ["compute_metrics", "write_report", "write_report_data", "report_command",
            "read_metrics", "add_arguments", "run", "main", "SAT_LEVEL", "MASS_TOL"]
@@ -252,7 +254,7 @@ def write_report_data(
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
         f"<p class='note'>{html.escape(source or '')} &middot; generated "
-        f"{_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M:%S} UTC &middot; "
+        f"{_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M:%S} UTC &middot; "
         f"adaptive SMC with mass estimation and super-twisting observer (Telli et al.). "
         f"Errors: reference minus {m['tracking_source']}, over the {m['metric_samples']} samples with the "
         f"controller in charge; altitudes z up, angles in rad.</p>",
@@ -271,7 +273,7 @@ def write_report_data(
     for stem, b64 in imgs:
         num = captions.get(stem)
         parts.append(f"<figure id='{stem}'><img alt='{stem}' src='data:image/png;base64,{b64}'>"
-                     f"<figcaption>{'Fig. %d' % num if num else stem} ({stem}.png)</figcaption></figure>")
+                     f"<figcaption>{f'Fig. {num}' if num else stem} ({stem}.png)</figcaption></figure>")
     parts.append("<h2>Parameters</h2>")
     p = dict(params or {})
     if p:
@@ -302,7 +304,7 @@ def write_report(
 ) -> Path:
     """The report of one ULog (+ optional truth CSV). ``params`` are shown with (and override)
     the log's own parameters ('P' messages). Raises ``LogError`` on an unusable file."""
-    from mavlink_tools.logs import LogError, read_ulog, load_truth_csv
+    from mavlink_tools.logs import LogError, load_truth_csv, read_ulog
 
     fl = read_ulog(log_path)
     if len(fl.data["t"]) == 0:

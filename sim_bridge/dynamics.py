@@ -41,7 +41,7 @@ Ground contact (z = 0 is the ground): see :meth:`Plant.step`.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from fc.airframe import Vehicle
 from fc.geometry import G, euler_from_quat, quat_from_euler

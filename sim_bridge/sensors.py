@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fc.airframe import ConfigError
-from fc.geometry import DEFAULT_ORIGIN, EARTH_RADIUS_M, G, G0, LocalFrame  # noqa: F401 - EARTH_RADIUS_M: re-exported
+from fc.geometry import DEFAULT_ORIGIN, EARTH_RADIUS_M, G0, G, LocalFrame  # noqa: F401 - EARTH_RADIUS_M: re-exported
 from fc.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsSample, SensorSample
 
 NOISE_BLOCK = 4096  # normals drawn per refill

@@ -15,7 +15,7 @@ applied at the start of the step that begins at that time.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from fc.messages import GpsSample, SensorSample
 from sim_bridge.dynamics import Plant

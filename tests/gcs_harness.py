@@ -23,8 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fc.airframe import G, Vehicle  # noqa: E402
 from fc.commander import Commander  # noqa: E402
-from fc.messages import (ControllerStatus, EstimatorStatus, GpsSample, SensorSample, StateEstimate,  # noqa: E402
-                         Wrench)
+from fc.messages import ControllerStatus, EstimatorStatus, GpsSample, SensorSample, StateEstimate, Wrench  # noqa: E402
 from fc.mission import LocalFrame  # noqa: E402
 from fc.nav_params import PARAMS as NAV_PARAMS  # noqa: E402
 from fc.params import ParamDef, ParamStore  # noqa: E402

@@ -54,7 +54,7 @@ class MiniAutopilot:
         self._thread = threading.Thread(target=self._run, name="test-autopilot", daemon=True)
 
     # -- lifecycle
-    def start(self) -> "MiniAutopilot":
+    def start(self) -> MiniAutopilot:
         self._thread.start()
         return self
 

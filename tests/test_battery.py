@@ -6,8 +6,17 @@ import math
 
 import pytest
 
-from fc.battery import (PARAM_TYPES, PARAMS, WARNING_CRITICAL, WARNING_EMERGENCY, WARNING_LOW, WARNING_NONE,
-                        BatteryParams, BatterySimulator, charge_state)
+from fc.battery import (
+    PARAM_TYPES,
+    PARAMS,
+    WARNING_CRITICAL,
+    WARNING_EMERGENCY,
+    WARNING_LOW,
+    WARNING_NONE,
+    BatteryParams,
+    BatterySimulator,
+    charge_state,
+)
 from fc.params import ParamStore
 
 DT = 0.004  # 250 Hz

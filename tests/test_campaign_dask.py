@@ -18,7 +18,6 @@ import tomllib
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, free_port
 
 pa = pytest.importorskip("pyarrow")
@@ -99,7 +98,7 @@ def test_embedded_campaign_outputs(reference, spec_file):
     assert all(r["mass_err_pct"] is None for r in rows if r["controller"] == "pid")  # no mass estimate
     summ = json.loads((reference / "summary.json").read_text())
     assert set(summ) == {"controllers"} and set(summ["controllers"]) == {"asmc", "pid"}
-    for c, s in summ["controllers"].items():
+    for _c, s in summ["controllers"].items():
         assert set(s) == {"flights", "success_rate", "metrics"} and s["flights"] == 3 and s["success_rate"] == 1.0
         assert set(s["metrics"]) == set(METRICS)
         for m in METRICS:
@@ -228,8 +227,7 @@ def test_tune_writes_loadable_best_params(spec_file, tmp_path, cluster2):
     res = tune(load_spec(spec_file), tmp_path, 2, "alt_rmse_m", "asmc", progress=False, say=said.append,
                cluster=cluster2)
     best = tomllib.loads((tmp_path / "best_params.toml").read_text())  # flat NAME = value (fc --param-file)
-    from fc.params import default_store
-
+    from fc.registry import default_store
     from mavlink_tools.campaign.controllers import CONTROLLERS
 
     store = default_store()

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 from bench import metrics
-from fc.core import FlightCore
-
 from fc.airframe import Vehicle
+from fc.core import FlightCore
 from fc.messages import ControlMode, Setpoint
 from fc.registry import default_store
 from sim_bridge.inprocess import run

@@ -4,10 +4,10 @@ from __future__ import annotations
 import math
 
 import pytest
+from gcs_harness import KinematicCore, make_store
 
 from fc import commander as C
 from fc import mission as M
-from gcs_harness import KinematicCore, make_store
 
 DT_US = 4000  # 250 Hz
 

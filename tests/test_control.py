@@ -14,8 +14,18 @@ import time
 import pytest
 
 from fc.airframe import Vehicle
-from fc.control import (PARAMS, AltitudeAsmc, AsmcController, ControlChain, Mixer, PidController,
-                        ReferenceGenerator, accel_to_attitude, make_controller, ned_to_up)
+from fc.control import (
+    PARAMS,
+    AltitudeAsmc,
+    AsmcController,
+    ControlChain,
+    Mixer,
+    PidController,
+    ReferenceGenerator,
+    accel_to_attitude,
+    make_controller,
+    ned_to_up,
+)
 from fc.geometry import G, wrap_pi
 from fc.messages import Reference, Setpoint, StateEstimate, Wrench
 from fc.params import ParamStore
@@ -48,7 +58,7 @@ class Quad6:
         self.w = [0.0] * 4
         self.fz = 0.0  # external force, N, NED down
 
-    def hover(self, z: float = -1.0) -> "Quad6":
+    def hover(self, z: float = -1.0) -> Quad6:
         self.z = z
         self.w = [math.sqrt(self.m * G / (4 * self.v.b))] * 4
         return self
@@ -577,7 +587,7 @@ def _ref_run(sp, seconds=30.0, dt=0.004, est=None, st=None):
     est = est or StateEstimate()
     rg.reset(est)
     out = []
-    for k in range(int(seconds / dt)):
+    for _k in range(int(seconds / dt)):
         r = rg.update(sp, est, dt)
         out.append((r.x, r.y, r.z, r.vx, r.vy, r.vz, r.ax, r.ay, r.az, r.yaw, r.yaw_rate, r.yaw_acc))
     return rg, out

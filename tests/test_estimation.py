@@ -18,8 +18,16 @@ from fc import geometry as geo
 from fc.airframe import Vehicle
 from fc.estimation import PARAMS, Estimator, SuperTwistingObserver, levant_gains
 from fc.geometry import G, euler_from_quat, heading_from_mag, quat_from_euler, tilt_from_accel, wrap_pi
-from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsSample, SensorSample,
-                         StateEstimate, Wrench)
+from fc.messages import (
+    FIELDS_ACCEL,
+    FIELDS_BARO,
+    FIELDS_GYRO,
+    FIELDS_MAG,
+    GpsSample,
+    SensorSample,
+    StateEstimate,
+    Wrench,
+)
 from fc.params import ParamStore
 
 MAG_NED = (0.21, 0.0, 0.42)
@@ -494,7 +502,7 @@ def test_non_finite_inputs_never_reach_the_outputs():
 def test_nan_mass_and_model_mode():
     est, _ = make({"STO_Z_MODE": 1.0})
     tr = Truth(T=6.0, noise=False)
-    for t, s, gps, w, _ in tr.run():
+    for t, s, _gps, w, _ in tr.run():
         e = est.update(s, DT, w, math.nan if int(t * 10) % 3 == 0 else 0.486)
     assert _all_finite(e)
 
@@ -698,13 +706,13 @@ def test_per_step_cost_smoke():
     """Budget: <= 8 us per update on the dev machine (~4.5 us measured); here only a loose bound."""
     est, _ = make()
     samples = [(s, g, w) for _, s, g, w, _ in Truth(T=6.0, noise=True).run()]
-    for s, g, w in samples[:2000]:
+    for s, _g, w in samples[:2000]:
         est.update(s, DT, w, 0.486)
     up = est.update
     best = math.inf
     for _ in range(3):
         t0 = time.perf_counter()
-        for s, g, w in samples[2000:]:
+        for s, _g, w in samples[2000:]:
             up(s, DT, w, 0.486)
         best = min(best, (time.perf_counter() - t0) / (len(samples) - 2000))
     assert best < 50e-6
@@ -737,7 +745,7 @@ def test_accel_bias_refined_while_still():
     errs = []
     for seed in range(1, 9):
         est, _ = make()
-        for t, s, gps, w, _ in Truth(T=3.0, seed=seed, profile=_still(), t_ground=1e9).run():
+        for _t, s, _gps, w, _ in Truth(T=3.0, seed=seed, profile=_still(), t_ground=1e9).run():
             est.update(s, DT, w, 0.486)
         errs.append(est.accel_bias_z - (-0.05))  # truth: +0.05 m/s^2 FRD z = -0.05 up
     rms = math.sqrt(sum(e * e for e in errs) / len(errs))

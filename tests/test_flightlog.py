@@ -432,7 +432,7 @@ def test_log_step_cost(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
         step(core, HOLD, True, i * 2000)
     dt = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
-    for i in range(n):
+    for _ in range(n):
         pass
     loop = (time.perf_counter() - t0) / n
     lg.stop()

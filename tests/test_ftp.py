@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 import pytest
+from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 
 from fc.links.ftp import ERR, MAX_DATA, OP, PAYLOAD_LEN, FtpServer, VirtualFS, crc32_px4, decode_header, encode_payload
-from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 
 
 def req(seq, opcode, data=b"", session=0, offset=0, size=None):
@@ -311,7 +311,7 @@ def test_any_input_never_raises(tree):
     s = FtpServer(vfs)
     rnd = random.Random(11)
     assert s.handle(b"") == [] and s.handle(b"\x01\x02") == []
-    for i in range(3000):
+    for _i in range(3000):
         n = rnd.choice((12, 20, 251, rnd.randrange(0, 300)))
         p = bytearray(rnd.getrandbits(8) for _ in range(n))
         if n >= 4 and rnd.random() < 0.7:

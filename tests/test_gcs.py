@@ -21,10 +21,9 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
 from conftest import free_port  # noqa: E402
 from gcs_harness import Harness  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 ML = mavutil.mavlink
 ROOT = Path(__file__).resolve().parents[1]
@@ -395,10 +394,10 @@ def _download(bench, legacy=False):
     for s in range(count):
         if legacy:
             bench.mav.mission_request_send(1, 1, s, 0)
-            out.append(bench.wait("MISSION_ITEM", lambda m: m.seq == s, 0.3))
+            out.append(bench.wait("MISSION_ITEM", lambda m, s=s: m.seq == s, 0.3))
         else:
             bench.mav.mission_request_int_send(1, 1, s, 0)
-            out.append(bench.wait("MISSION_ITEM_INT", lambda m: m.seq == s, 0.3))
+            out.append(bench.wait("MISSION_ITEM_INT", lambda m, s=s: m.seq == s, 0.3))
     bench.mav.mission_ack_send(1, 1, 0, 0)
     return out
 

@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 import pytest
+from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 from pymavlink.dialects.v20 import common as mavlink
 from pyulog import ULog
 
 from fc.flightlog import FlightLogger
 from fc.links.logdl import DATA_LEN, LogServer, scan_logs, time_utc_of
-from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 
 L = mavlink
 

@@ -6,16 +6,21 @@ from __future__ import annotations
 import json
 import lzma
 
-
 import pytest
+from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 from pymavlink.dialects.v20 import common as mavlink
 
 from fc.links.ftp import VirtualFS, crc32_px4
-from fc.param_metadata import (COMPONENT_METADATA_CRC_EXTRA, ComponentMetadata, MAVLink_component_metadata_message,
-                               group_for, parameter_json, register_component_metadata_decoder)
+from fc.param_metadata import (
+    COMPONENT_METADATA_CRC_EXTRA,
+    ComponentMetadata,
+    MAVLink_component_metadata_message,
+    group_for,
+    parameter_json,
+    register_component_metadata_decoder,
+)
 from fc.params import ParamDef
 from fc.registry import all_param_defs
-from mav_autopilot import MiniAutopilot, free_udp_port, run_mavsdk
 
 # QGroundControl's FactMetaData::_rgKnownTypeStrings
 QGC_TYPES = {"Uint8", "Int8", "Uint16", "Int16", "Uint32", "Int32", "Uint64", "Int64", "Float", "Double",

@@ -15,10 +15,18 @@ from pathlib import Path
 
 import pytest
 
+from fc.paramfile import (
+    DEFAULT_NAME,
+    ParamFileError,
+    ParamSaver,
+    format_value,
+    load_params,
+    read_param_file,
+    resolve_param_file,
+    write_param_file,
+)
 from fc.params import ParamDef, ParamStore
 from fc.registry import default_store
-from fc.paramfile import (DEFAULT_NAME, ParamFileError, ParamSaver, format_value, load_params, read_param_file,
-                          resolve_param_file, write_param_file)
 
 REPO = Path(__file__).resolve().parents[1]
 

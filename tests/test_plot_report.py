@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 try:  # tests/ as a package or as rootdir-relative modules
-    from tests.test_flightlog import W_MAX, synthetic_flight, write_flight
+    from tests.test_flightlog import synthetic_flight, write_flight
 except ImportError:  # pragma: no cover
-    from test_flightlog import W_MAX, synthetic_flight, write_flight
+    from test_flightlog import synthetic_flight, write_flight
 
 from fc.flightlog import TraceRecorder
 from mavlink_tools import logs, plot, report

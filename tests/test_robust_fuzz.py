@@ -16,9 +16,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.fuzzsitl import FuzzTarget, fc_hil_address, fuzz, sim_done  # noqa: E402
 from conftest import mean  # noqa: E402
 from test_sitl import _arm_and_takeoff  # noqa: E402
+
+from bench.fuzzsitl import FuzzTarget, fc_hil_address, fuzz, sim_done  # noqa: E402
 
 SCENARIO = ROOT / "scenarios" / "robust_fuzz.toml"
 N_PACKETS = 4000

@@ -15,10 +15,10 @@ sys.path.insert(0, str(ROOT))
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
+from test_gcs import Bench  # noqa: E402
 
 from bench.fuzz import GCS_CLASSES, Hostile  # noqa: E402
 from fc.links.gcs import link as G  # noqa: E402
-from test_gcs import Bench  # noqa: E402
 
 ML = mavutil.mavlink
 

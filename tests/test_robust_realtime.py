@@ -12,8 +12,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.robust import realtime_sensor_loss  # noqa: E402
 from test_sitl import _arm_and_takeoff  # noqa: E402
+
+from bench.robust import realtime_sensor_loss  # noqa: E402
 
 HOLD = (4 << 16) | (3 << 24)
 

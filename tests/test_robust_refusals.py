@@ -15,11 +15,11 @@ sys.path.insert(0, str(ROOT))
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
+from test_gcs import Bench  # noqa: E402
 
 from bench.rig import Rig, hover_scenario  # noqa: E402
 from fc import commander as C  # noqa: E402
 from fc import mission as M  # noqa: E402
-from test_gcs import Bench  # noqa: E402
 
 ML = mavutil.mavlink
 NAN, INF = math.nan, math.inf
@@ -58,7 +58,7 @@ def said(b: Bench, text: str, sim_s: float = 0.3, since: int = 0) -> str:
     """The first STATUSTEXT (chunks joined) containing ``text`` among everything received since
     inbox index ``since`` (stepping ``sim_s`` more first)."""
     b.run(sim_s)
-    for sev, t in statustexts(b.inbox[0][since:]):
+    for _sev, t in statustexts(b.inbox[0][since:]):
         if text in t:
             return t
     raise AssertionError(f"no STATUSTEXT with {text!r}: {statustexts(b.inbox[0][since:])[-6:]}")

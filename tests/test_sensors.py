@@ -9,8 +9,15 @@ import pytest
 from fc.airframe import G, Vehicle
 from fc.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, SensorSample
 from sim_bridge.dynamics import Plant
-from sim_bridge.sensors import (EARTH_RADIUS_M, MAG_NED_GAUSS, NoiseConfig, SensorRates, SensorSuite,
-                                isa_altitude_m, isa_pressure_hpa)
+from sim_bridge.sensors import (
+    EARTH_RADIUS_M,
+    MAG_NED_GAUSS,
+    NoiseConfig,
+    SensorRates,
+    SensorSuite,
+    isa_altitude_m,
+    isa_pressure_hpa,
+)
 
 ALL = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO
 NOISE = NoiseConfig(accel=0.05, gyro=0.005, mag=0.005, baro_alt=0.05, gps_pos=0.3, gps_vel=0.1,

@@ -16,12 +16,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
 from conftest import free_port  # noqa: E402
-from fc import signing as SG  # noqa: E402
 from gcs_harness import Harness  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 from test_gcs import Bench  # noqa: E402
+
+from fc import signing as SG  # noqa: E402
 
 ML = mavutil.mavlink
 KEY = bytes(range(1, 33))

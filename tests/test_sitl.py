@@ -10,8 +10,8 @@ import socket
 import time
 
 import pytest
-
 from conftest import GcsClient, free_port, mean, start_fc, start_sim
+
 from fc.links import hil
 from fc.messages import FIELDS_ACCEL, FIELDS_GYRO, ActuatorCommand
 
@@ -46,7 +46,7 @@ class RawPeer:
         self.sock.settimeout(timeout)
         try:
             data, addr = self.sock.recvfrom(65535)
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             return out
         self.last_addr = addr
         out += self.rx.feed(data, datagram=True)
@@ -54,7 +54,7 @@ class RawPeer:
         while True:
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, TimeoutError, socket.timeout):
+            except (BlockingIOError, TimeoutError):
                 break
             out += self.rx.feed(data, datagram=True)
         return out

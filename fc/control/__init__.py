@@ -19,15 +19,21 @@ from __future__ import annotations
 from fc.airframe import Vehicle
 
 from ._tunable import PARAMS_COMMON
-from .altitude import PARAMS as _P_ALT, AltitudeAsmc, ned_to_up
+from .altitude import PARAMS as _P_ALT
+from .altitude import AltitudeAsmc, ned_to_up
 from .asmc import AsmcController
-from .attitude import PARAMS as _P_ATT, AttitudeSmc
+from .attitude import PARAMS as _P_ATT
+from .attitude import AttitudeSmc
 from .base import Controller, MixerFeedback
-from .chain import CONTROLLER_IDS, CONTROLLERS, PARAMS as _P_CHAIN, ControlChain
+from .chain import CONTROLLER_IDS, CONTROLLERS, ControlChain
+from .chain import PARAMS as _P_CHAIN
 from .mixer import Mixer
-from .pid import PARAMS as _P_PID, PidController
-from .position import PARAMS as _P_POS, accel_to_attitude
-from .refgen import PARAMS as _P_REF, ReferenceGenerator, sqrt_controller
+from .pid import PARAMS as _P_PID
+from .pid import PidController
+from .position import PARAMS as _P_POS
+from .position import accel_to_attitude
+from .refgen import PARAMS as _P_REF
+from .refgen import ReferenceGenerator, sqrt_controller
 
 PARAMS = list(_P_PID[:1]) + list(_P_ALT) + list(_P_ATT) + list(_P_POS) + list(_P_REF) + list(_P_PID[1:]) \
     + list(PARAMS_COMMON) + list(_P_CHAIN)

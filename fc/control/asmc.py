@@ -23,8 +23,8 @@ from fc.messages import Reference, StateEstimate, Wrench
 
 from ._tunable import Tunable
 from .altitude import AltitudeAsmc
-from .base import MixerFeedback
 from .attitude import AttitudeSmc
+from .base import MixerFeedback
 from .position import GZ_MIN
 
 _atan = math.atan

@@ -29,7 +29,7 @@ def measure(ctrl: int, moving: bool, steps: int = 5000, geometry: str = "plus") 
     u = [0.0] * 4
     pc = time.perf_counter
     a = b = m = tot = 0.0
-    for k in range(steps):
+    for _k in range(steps):
         r = ch.ref
         est.x, est.y, est.z = r.x + 0.01, r.y - 0.01, r.z + 0.005
         est.vx, est.vy, est.vz = r.vx, r.vy, r.vz

@@ -19,7 +19,7 @@ through :class:`fc.control.base.Controller`: the chain never asks which one it h
 from __future__ import annotations
 
 import weakref
-from typing import Callable
+from collections.abc import Callable
 
 from fc.airframe import Vehicle
 from fc.messages import Setpoint, StateEstimate

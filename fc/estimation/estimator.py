@@ -61,10 +61,26 @@ import math
 
 from fc.airframe import Vehicle
 from fc.estimation.sto import SuperTwistingObserver
-from fc.geometry import (G, euler_from_quat, geodetic_from_ned, heading_from_mag, ned_from_geodetic,
-                         quat_from_euler, tilt_from_accel, wrap_pi)
-from fc.messages import (FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, GpsSample, SensorSample,
-                         StateEstimate, Wrench)
+from fc.geometry import (
+    G,
+    euler_from_quat,
+    geodetic_from_ned,
+    heading_from_mag,
+    ned_from_geodetic,
+    quat_from_euler,
+    tilt_from_accel,
+    wrap_pi,
+)
+from fc.messages import (
+    FIELDS_ACCEL,
+    FIELDS_BARO,
+    FIELDS_GYRO,
+    FIELDS_MAG,
+    GpsSample,
+    SensorSample,
+    StateEstimate,
+    Wrench,
+)
 from fc.params import ParamDef, ParamStore
 
 _sqrt = math.sqrt

@@ -39,7 +39,8 @@ from __future__ import annotations
 
 import math
 
-from fc.geometry import PI as _PI, TWO_PI as _TWO_PI
+from fc.geometry import PI as _PI
+from fc.geometry import TWO_PI as _TWO_PI
 
 # The angle wraps below are fc.geometry.wrap_pi inlined (range (-pi, pi]) for arguments within one
 # turn of that range: the error of two wrapped angles, x1_hat after one step.

@@ -61,9 +61,10 @@ import stat as _stat
 import struct
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Union
+from typing import Union
 
 __all__ = [
     "FtpServer", "VirtualFS", "crc32_px4", "encode_payload", "decode_header", "FtpHeader",
@@ -169,7 +170,7 @@ Node = Union["_Dir", "_RealFile", "_RealDir", "_Bytes"]
 
 @dataclass(slots=True)
 class _Dir:
-    children: dict[str, "Node"] = field(default_factory=dict)
+    children: dict[str, Node] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -663,7 +664,7 @@ class FtpServer:
             return []
         return [done]
 
-    def _crc_step(self, job: "_CrcJob") -> bytes | None:
+    def _crc_step(self, job: _CrcJob) -> bytes | None:
         """Advance a CRC job; the reply payload when finished (the job is then closed)."""
         f = job.file
         budget = self.crc_bytes_per_call

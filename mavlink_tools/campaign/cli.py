@@ -97,7 +97,6 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(ns, "scheduler", None) and getattr(ns, "workers", None):
         ap.error("--workers sizes the embedded cluster; with --scheduler the cluster's own workers run")
     from fc.airframe import ConfigError
-
     from mavlink_tools.campaign.results import ResumeError
     from mavlink_tools.campaign.spec import SpecError, load_spec
 

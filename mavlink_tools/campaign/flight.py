@@ -128,7 +128,8 @@ def set_path(data: dict, key: str, value) -> None:
 def build(spec: FlightSpec):
     """(Scenario, believed Vehicle, parameter dict incl. FC_CTRL) of a spec; ConfigError naming the key."""
     from fc.airframe import ConfigError, Vehicle, vehicle_from_table
-    from fc.params import ParamError, default_store
+    from fc.params import ParamError
+    from fc.registry import default_store
     from sim_bridge.scenario import parse_scenario
 
     sc = parse_scenario(spec.scenario)

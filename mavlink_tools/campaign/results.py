@@ -135,7 +135,6 @@ def merge(spec, store: PartStore, out_dir: Path, metrics: tuple[str, ...]) -> tu
     """Write results.parquet, flights.parquet and summary.json from the parts; returns (rows, summary).
     Rows are in plan order (flight, then the spec's controller order), one per (flight, controller)."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     sch = schema(spec, metrics)
     table = store.read_all(sch)

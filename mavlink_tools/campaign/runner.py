@@ -114,10 +114,10 @@ def _dur(s: float) -> str:
 def _warm() -> int:
     """Run on every worker first: a 0.1 s flight imports and primes the whole flight code (a worker
     that cannot import this project is reported at once, before any flight is submitted)."""
+    import tomllib
+
     from mavlink_tools.campaign.flight import FlightSpec, fly
     from mavlink_tools.campaign.spec import repo_root
-
-    import tomllib
 
     data = tomllib.loads((repo_root() / "scenarios" / "paper_tracking.toml").read_text())
     fly(FlightSpec(flight=-1, controller="asmc", seed=1, scenario=data, duration_s=0.1, land=False))
@@ -134,7 +134,7 @@ class Cluster:
         self.cluster = None
         self.setup_s = 0.0
 
-    def __enter__(self) -> "Cluster":
+    def __enter__(self) -> Cluster:
         t0 = time.monotonic()
         from distributed import Client
 

@@ -245,7 +245,6 @@ class CampaignSpec:
         ``validate`` each sampled scenario, airframe and parameter set is checked first: a value the
         scenario, airframe or parameter registry refuses is a SpecError naming the key and flight."""
         from fc.airframe import ConfigError
-
         from mavlink_tools.campaign.flight import build
 
         out = []
@@ -404,7 +403,7 @@ def _check_key(key: str) -> None:
         return
     if key.startswith("fc.param."):
         name = key[len("fc.param."):]
-        from fc.params import default_store
+        from fc.registry import default_store
 
         if name not in default_store():
             raise SpecError(f"{where}: unknown fc parameter {name!r}")
@@ -515,12 +514,11 @@ def parse_spec(data: dict, path: Path) -> CampaignSpec:
 def _check_fixed(spec: CampaignSpec) -> None:
     """The fixed tables alone (before any sample): scenario, airframe, parameters, setpoints."""
     from fc.airframe import ConfigError
-    from fc.params import default_store
-
+    from fc.registry import default_store
     from mavlink_tools.campaign.flight import build
 
     store = default_store()
-    for k, v in spec.params.items():
+    for k, _v in spec.params.items():
         if k not in store:
             raise SpecError(f"fc.param.{k}: unknown fc parameter")
     data = copy_data(spec.base)
@@ -543,7 +541,8 @@ def with_flights(spec: CampaignSpec, flights: int) -> CampaignSpec:
 def parse_param_assignments(items) -> dict[str, float]:
     """``["NAME=VALUE", ...]`` (``--param`` of the bench and figure commands) -> {NAME: value}, each
     checked against the parameter registry; ValueError naming the bad item."""
-    from fc.params import ParamError, default_store
+    from fc.params import ParamError
+    from fc.registry import default_store
 
     store = default_store()
     out: dict[str, float] = {}

@@ -25,8 +25,7 @@ FAIL_SCORE = 1e6
 
 def search_space(spec: CampaignSpec, controller: str) -> dict[str, tuple[float, float, bool, float]]:
     """NAME -> (low, high, log, default) from the registry; SpecError naming the bad key."""
-    from fc.params import default_store
-
+    from fc.registry import default_store
     from mavlink_tools.campaign.controllers import CONTROLLERS
 
     if controller not in CONTROLLERS:

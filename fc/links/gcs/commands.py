@@ -10,8 +10,9 @@ NaN means 'unset' in places).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as ML
 

@@ -54,7 +54,7 @@ class ParamProtocol:
         s = self.s
         while self.pending:
             name = self.pending.pop(0)
-            s.send_all(lambda link: self.value_msg(link, name))
+            s.send_all(lambda link, name=name: self.value_msg(link, name))
 
     # -- handlers -------------------------------------------------------------------------------
     def on_request_list(self, link, peer, msg) -> None:

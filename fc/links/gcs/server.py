@@ -25,7 +25,8 @@ that parsed (and, on a signed link, passed the signature check: fc/signing.py).
 from __future__ import annotations
 
 import time
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as ML
 
@@ -35,7 +36,7 @@ from fc.messages import ControllerStatus, EstimatorStatus, GpsSample, StateEstim
 from fc.modes import SEV_INFO, SEV_WARNING
 
 from .commands import Commands
-from .link import (FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink)
+from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink
 from .mission import MissionProtocol
 from .params import ParamProtocol
 from .services import Services
@@ -396,7 +397,7 @@ class GcsServer:
             self.statustext(sev, text)
         while c.reached:
             seq = c.reached.popleft()
-            self.send_all(lambda link: link.enc.mission_item_reached_encode(seq))
+            self.send_all(lambda link, seq=seq: link.enc.mission_item_reached_encode(seq))
         if home is not None and c.home_version != self._home_sent_version and home.lat == home.lat:
             self._home_sent_version = c.home_version
             self.send_all(self.streams.home_position)
@@ -420,4 +421,4 @@ class GcsServer:
         self._st_id = (self._st_id % 65535) + 1
         chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
         for k, ch in enumerate(chunks):
-            self.send_all(lambda link: link.enc.statustext_encode(severity, ch, self._st_id, k))
+            self.send_all(lambda link, ch=ch, k=k: link.enc.statustext_encode(severity, ch, self._st_id, k))
