@@ -74,6 +74,12 @@ from fc.ratelimit import TokenBucket
 
 _OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
 
+# MAV_FRAME of offboard setpoints (SET_POSITION_TARGET_LOCAL_NED.coordinate_frame)
+FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 7, 8, 9
+OFFBOARD_FRAMES = (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED)
+# POSITION_TARGET_TYPEMASK bits: a set bit means "ignore this field"
+TM_X, TM_Y, TM_Z, TM_VX, TM_VY, TM_VZ = 1, 2, 4, 8, 16, 32
+TM_YAW, TM_YAW_RATE = 1024, 2048
 FORCE_MAGIC = (21196.0, 2989.0)  # ARM_DISARM p2: MAVSDK / PX4 force, MAVProxy force
 MAX_TILT_ARM_RAD = math.radians(30.0)
 DENY_REPEAT_S = 0.5  # an identical refusal text is not repeated within this (simulated) time
@@ -627,12 +633,12 @@ class Commander:
         not plausible refuses the whole setpoint (it does not refresh the offboard timer either, so
         a stream of bad setpoints ends in the offboard-loss HOLD); a sane target outside the flight
         envelope is clamped to it. Both are said in a STATUSTEXT (rate-limited) and counted."""
-        if frame not in (1, 7, 8, 9):
+        if frame not in OFFBOARD_FRAMES:
             return False
-        use_pos = [not (type_mask & b) for b in (1, 2, 4)]
-        use_vel = [not (type_mask & b) for b in (8, 16, 32)]
-        use_yaw = not (type_mask & 1024)
-        use_rate = not (type_mask & 2048)
+        use_pos = [not (type_mask & b) for b in (TM_X, TM_Y, TM_Z)]
+        use_vel = [not (type_mask & b) for b in (TM_VX, TM_VY, TM_VZ)]
+        use_yaw = not (type_mask & TM_YAW)
+        use_rate = not (type_mask & TM_YAW_RATE)
         if not (any(use_pos) or any(use_vel) or use_yaw or use_rate):
             return False
         env = self.env
@@ -649,8 +655,8 @@ class Commander:
         e = self.latest_estimate()
         p = [x, y, z]
         v = [vx, vy, vz]
-        if frame in (7, 8, 9):
-            if frame == 7:
+        if frame != FRAME_LOCAL_NED:
+            if frame == FRAME_LOCAL_OFFSET_NED:
                 c, s = 1.0, 0.0
             else:
                 c, s = math.cos(e.yaw), math.sin(e.yaw)
@@ -660,7 +666,7 @@ class Commander:
             bvx = vx if use_vel[0] else 0.0
             bvy = vy if use_vel[1] else 0.0
             v = [c * bvx - s * bvy, s * bvx + c * bvy, vz]
-            if use_yaw and frame in (8, 9):
+            if use_yaw and frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
                 yaw = wrap_pi(e.yaw + yaw)
         nan = math.nan
         px = p[0] if use_pos[0] else nan

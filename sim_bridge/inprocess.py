@@ -134,3 +134,36 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
         tr.truth = {k: b[:, i] for i, k in enumerate(TRUTH_KEYS)}
     return tr
 
+
+
+def core_steps_per_s(scenario: Scenario, duration_s: float = 20.0, controller: str = "asmc") -> float:
+    """The bare loop: plant + sensors + estimator + controller + mixer (FlightCore), with the
+    scenario's setpoints handed straight to the core (armed once the estimator has converged) and
+    no commander, ground-station link or logging. A speed reference (bench: ``core_steps_per_s``),
+    not a flight anyone flies: the full stack is :func:`run`."""
+    from fc.core import FlightCore
+    from fc.messages import ControlMode, Setpoint
+
+    world = World(scenario)
+    core = FlightCore(Vehicle(geometry=scenario.vehicle.geometry), make_store(scenario, controller))
+    mode = ControlMode()
+    sps = sorted(scenario.setpoints, key=lambda s: s.t)
+    sp = Setpoint(idle=True)
+    k = 0
+    n = int(round(duration_s * scenario.rate_hz))
+    sample = world.first_sample()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        gps = world.gps_due()
+        if gps is not None:
+            core.update_gps(gps)
+        est = core.estimate(sample)
+        if not mode.armed and est.converged:
+            mode.armed = True
+        while k < len(sps) and sps[k].t * 1e6 <= sample.time_us:
+            s = sps[k]
+            sp = Setpoint(x=s.x, y=s.y, z=s.z, yaw=s.yaw_rad)
+            k += 1
+        cmd = core.control(sp, mode)
+        sample = world.step(cmd.u, cmd.gripper)
+    return n / (time.perf_counter() - t0)
