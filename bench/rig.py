@@ -139,7 +139,7 @@ class Rig:
             raise RuntimeError(f"arming refused: {why}")
         p = self.world.truth
         self._x0, self._y0 = p.x, p.y
-        r, why = c.takeoff(alt, c.now_us)
+        r, why = c.takeoff(c.home.alt + alt, c.now_us)  # p7 AMSL, as PX4
         if r != 0:
             raise RuntimeError(f"take-off refused: {why}")
         if not self.run(30.0, lambda: c.mode == "HOLD" and c.in_air):

@@ -48,8 +48,8 @@ PARAMS = [
     ParamDef("SIM_BAT_I_MAX", 0.0, 0.0, 500.0, "A",
              "Simulator battery current at full thrust (ours, not PX4): 0 = no current sensor and no voltage "
              "sag (PX4 SITL); > 0: current = SIM_BAT_I_MAX * thrust^1.5 and the voltage sags with it"),
-    ParamDef("BAT1_N_CELLS", 4.0, 1.0, 16.0, "",
-             "Number of cells for battery 1 (PX4 SITL sets 4)"),
+    ParamDef("BAT1_N_CELLS", 4, 1, 16, "",
+             "Number of cells for battery 1 (PX4 SITL sets 4)", type="INT32"),
     ParamDef("BAT1_V_CHARGED", 4.05, 1.0, 5.0, "V",
              "Full cell voltage (5C load): a cell at this voltage is full (PX4 default)"),
     ParamDef("BAT1_V_EMPTY", 3.5, 1.0, 5.0, "V",
@@ -67,7 +67,7 @@ PARAMS = [
              "Emergency threshold: remaining charge below which the battery is dangerously low; commonly "
              "triggers a landing"),
 ]
-PARAM_TYPES = {"BAT1_N_CELLS": "INT32"}  # PX4 declares it INT32 (an enum of 1S..16S)
+PARAM_TYPES = {d.name: d.type for d in PARAMS if d.type != "FLOAT"}  # (ParamDef.type says it now)
 
 # PX4's battery_status.warning
 WARNING_NONE = 0

@@ -16,6 +16,29 @@ PROG = "fc"
 _Parser = OneLineParser
 
 
+MAX_INSTANCE = 249  # MAV_SYS_ID = N + 1 <= 250 (PX4's range)
+HIL_PORT = 4560  # + N: the simulator's HIL port (PX4 SITL)
+
+
+def _instance(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"must be 0..{MAX_INSTANCE}, got {text!r}")
+    return v
+
+
+def _address(text: str) -> str:
+    import ipaddress
+
+    try:
+        return str(ipaddress.IPv4Address(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an IPv4 address: {text!r} (e.g. 127.0.0.1 or 0.0.0.0)") from None
+
+
 def _rate(text: str) -> float:
     try:
         v = float(text)
@@ -49,11 +72,20 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Example: `sim-bridge --speed 0 &` then `fc --sitl --gcs udp:127.0.0.1:14550`.",
     )
     p.add_argument("--sitl", action="store_true", help="software-in-the-loop mode (required: the only mode)")
-    p.add_argument("--sim", default="udp:127.0.0.1:4560", metavar="udp:HOST:PORT|tcp:HOST:PORT",
-                   help="simulator HIL endpoint (default udp:127.0.0.1:4560; tcp: connects to a listening simulator)")
+    p.add_argument("-i", "--instance", type=_instance, default=0, metavar="N",
+                   help="instance N of PX4's multi-vehicle SITL (default 0): system id N+1, simulator "
+                        "udp:127.0.0.1:4560+N, GCS link on local port 18570+N -> 14550, API link (MAVSDK, "
+                        "MAVROS) on local port 14580+N -> 14540+N")
+    p.add_argument("--bind", type=_address, default="127.0.0.1", metavar="ADDR",
+                   help="local address of the ground-station ports (default 127.0.0.1; 0.0.0.0 serves ground "
+                        "stations on other hosts, each answered at the address it sent from)")
+    p.add_argument("--sim", default=None, metavar="udp:HOST:PORT|tcp:HOST:PORT",
+                   help="simulator HIL endpoint (default udp:127.0.0.1:4560+N; tcp: connects to a listening "
+                        "simulator)")
     p.add_argument("--gcs", action="append", metavar="udp:HOST:PORT",
-                   help="ground-station endpoint to send to (repeatable; default udp:127.0.0.1:14550); "
-                        "every peer that talks to the fc on that socket is answered")
+                   help="a ground-station endpoint to send to, from an ephemeral local port (repeatable; "
+                        "replaces the two default links); every peer that talks to the fc on that socket is "
+                        "answered")
     p.add_argument("--signing-key", action=_PerGcs, dest="signing_key", metavar="FILE",
                    help="MAVLink 2 signing on the --gcs given just before this option: FILE holds the "
                         "32-byte secret key (raw, or 64 hex digits). That link then signs everything it "
@@ -103,13 +135,15 @@ def _main(argv: list[str] | None) -> int:
 
     from fc.airframe import ConfigError, Vehicle, load_airframe
     from fc.links import hil
+    from fc.links.gcs.link import instance_links, link_config
 
+    n = args.instance
     try:
-        sim = hil.parse_endpoint(args.sim)
+        sim = hil.parse_endpoint(args.sim or f"udp:127.0.0.1:{HIL_PORT + n}")
     except ValueError as exc:
         return fail(f"--sim {exc}")
     gcs = []
-    for text in args.gcs or ["udp:127.0.0.1:14550"]:
+    for text in args.gcs or []:
         try:
             gcs.append(hil.parse_endpoint(text, protos=("udp",)))
         except ValueError as exc:
@@ -128,6 +162,7 @@ def _main(argv: list[str] | None) -> int:
                     return fail(f"--signing-key {exc}")
             ls = signing.LinkSigning(key, link_id=i, path=keys.get(i), key_hex=as_hex, accept_setup=i in setup)
             gcs[i] = signing.SignedEndpoint(gcs[i], ls)
+    links = [link_config(ep, args.bind) for ep in gcs] if gcs else instance_links(n, args.bind)
 
     try:
         vehicle = load_airframe(args.airframe) if args.airframe else Vehicle()
@@ -136,8 +171,12 @@ def _main(argv: list[str] | None) -> int:
 
     from fc.params import ParamError
     from fc.registry import default_store
+    from fc.sys_params import AUTOSTART
 
     store = default_store()
+    # as PX4's SITL start-up: the system id from the instance, the airframe id from the geometry
+    store.set("MAV_SYS_ID", n + 1)
+    store.set("SYS_AUTOSTART", AUTOSTART.get(vehicle.geometry, 0))
     for item in args.param:
         name, sep, value = item.partition("=")
         name = name.strip()
@@ -168,7 +207,7 @@ def _main(argv: list[str] | None) -> int:
 
     from fc.daemon import Daemon, DaemonConfig
 
-    cfg = DaemonConfig(sim=sim, gcs=gcs, realtime=args.realtime, rate_hz=args.rate, log_dir=args.log_dir,
+    cfg = DaemonConfig(sim=sim, gcs=links, sysid=n + 1, instance=n, realtime=args.realtime, rate_hz=args.rate, log_dir=args.log_dir,
                        stats_file=args.stats_file, log_ab_s=args.log_ab,
                        status_every_s=args.status_interval if args.status_interval > 0 else math.inf,
                        quiet=args.quiet)

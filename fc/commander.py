@@ -29,8 +29,10 @@ from fc import mission as M
 from fc.airframe import Vehicle
 from fc.envelope import Envelope
 from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable
+from fc.geofence import FENCE_CHECK_S, GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, Geofence, rally_points
 from fc.geometry import G, LocalFrame, wrap_pi
 from fc.messages import ControllerStatus, ControlMode, EstimatorStatus, Home, SensorSample, Setpoint, StateEstimate
+from fc.mission_runner import MissionRunner
 from fc.modes import (  # noqa: F401
     ACCEPTED,
     DENIED,
@@ -69,8 +71,9 @@ from fc.modes import (  # noqa: F401
     mode_name,
     parse_mode_name,
 )
-from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, MissionRunner, Navigator
+from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, Navigator
 from fc.ratelimit import TokenBucket
+from fc.rtl import ReturnToLaunch
 
 _OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
 
@@ -140,8 +143,12 @@ class Commander:
         self.vehicle = core.vehicle
         self.control_mode = ControlMode()  # out: to core.control, with the Setpoint of update()
         self.mission = mission if mission is not None else M.MissionStore()
+        self.fence = M.MissionStore(M.TYPE_FENCE)
+        self.rally = M.MissionStore(M.TYPE_RALLY)
+        self.geofence = Geofence(self.fence)
         self.nav = Navigator(store)
         self.runner = MissionRunner(store, self.nav, self.mission)
+        self.return_ = ReturnToLaunch(store, self.nav)
         self.main_mode, self.sub_mode = MODES["HOLD"]
         self.custom_mode = custom_mode_of(self.main_mode, self.sub_mode)  # PX4 layout; kept with the mode
         self.in_air = False
@@ -157,7 +164,9 @@ class Commander:
         self._last_us: int | None = None
         self._ground_since_us = 0
         self._flew = False
-        self._rtl_phase = ""
+        self._takeoff_rel = math.nan  # m above home of a take-off asked for while disarmed
+        self._fence_due_us = 0
+        self._breach = ""  # the geofence breach being handled ('' inside)
         self._last_gcs_hb_us: int | None = None
         self._dl_lost = False
         self._takeoff_target = math.nan
@@ -341,12 +350,22 @@ class Commander:
         self._set_override(math.nan)
         self._ground_since_us = self.now_us if now_us is None else now_us
         self._set_home(e)
-        if self._is("LAND") or self._is("TAKEOFF") or self._is("RTL"):
+        self._breach = ""
+        takeoff = self._is("TAKEOFF")
+        if self._is("LAND") or takeoff or self._is("RTL"):
             self._set_mode("HOLD", announce=False)
         self.nav.idle(e)
         self.event(SEV_INFO, "Armed" + (" (forced)" if force and not ok else "") + f" in {self.mode}")
+        if takeoff:  # PX4: NAV_TAKEOFF (or TAKEOFF mode) while disarmed climbs once armed
+            rel = self._takeoff_rel if math.isfinite(self._takeoff_rel) else self.store.get("MIS_TAKEOFF_ALT")
+            self._takeoff_rel = math.nan
+            self._climb(rel, e)
         if self._is("MISSION"):
-            self._start_mission(e, restart=False)
+            if self.runner.finished:  # arming alone does not fly a finished mission again
+                self.event(SEV_NOTICE, "Mission already flown: MISSION_START or selecting MISSION again "
+                           "flies it from the start")
+            else:
+                self._start_mission(e, restart=False)
         return ACCEPTED, ""
 
     def disarm(self, now_us: int | None = None, force: bool = False, reason: str = "") -> tuple[int, str]:
@@ -428,30 +447,59 @@ class Commander:
             return ACCEPTED, ""
         return self._deny("Mode change", f"mode {name} not supported")
 
-    def takeoff(self, alt_rel: float = math.nan, now_us: int | None = None) -> tuple[int, str]:
-        if not self.armed:
-            return self._deny("Takeoff", "disarmed")
+    def takeoff(self, alt_amsl: float = math.nan, now_us: int | None = None) -> tuple[int, str]:
+        """NAV_TAKEOFF, as PX4: ``alt_amsl`` (p7) is the altitude AMSL, m; NaN, or lower than home +
+        MIS_TAKEOFF_ALT, takes home + MIS_TAKEOFF_ALT (with a STATUSTEXT). Accepted while disarmed:
+        the mode becomes TAKEOFF and the climb starts when armed (QGroundControl arms after the
+        ACK). Already at or above the altitude in the air: HOLD there."""
         if self.fs.blind is not None:
             return self._deny("Takeoff", "blind landing in progress (no sensor data)")
-        if math.isinf(alt_rel):
+        if math.isinf(alt_amsl):
             return self.refuse("Takeoff", "altitude is infinite")
-        if not math.isfinite(alt_rel):
-            alt_rel = self.store.get("MIS_TAKEOFF_ALT")
-        if not (0.1 <= alt_rel <= 100.0):
-            return self.refuse("Takeoff", f"altitude {alt_rel:g} m out of range (0.1..100 m)")
-        why = self.env.check_altitude(alt_rel)
+        e = self.latest_estimate()
+        min_rel = self.store.get("MIS_TAKEOFF_ALT")
+        if math.isfinite(alt_amsl):
+            home_alt = self._home_alt_amsl()
+            if home_alt is None:
+                return self._deny("Takeoff", "no home position for an altitude AMSL (send NaN for MIS_TAKEOFF_ALT)")
+            rel = alt_amsl - home_alt
+            if not -1e4 < rel < 1e4:
+                return self.refuse("Takeoff", f"altitude {alt_amsl:.6g} m AMSL is not plausible "
+                                   f"(home is at {home_alt:.1f} m AMSL)")
+            if rel < min_rel - 0.1:
+                self._say_limited("takeoff-min", SEV_CRITICAL, f"Using minimum takeoff altitude: {min_rel:.2f} m",
+                                  DENY_REPEAT_S)
+                rel = min_rel
+            rel = max(rel, min_rel)
+        else:
+            rel = min_rel
+            self._say_limited("takeoff-min", SEV_INFO, f"Using minimum takeoff altitude: {min_rel:.2f} m",
+                              DENY_REPEAT_S)
+        why = self.env.check_altitude(rel)
         if why:
             return self._deny("Takeoff", why)
         if self.fs.no_climb:
             return self._deny("Takeoff", "low thrust margin: climbing refused")
-        e = self.latest_estimate()
+        if not self.armed:
+            if self._is("TAKEOFF") and self._takeoff_rel == rel:
+                return ACCEPTED, ""  # a repeat
+            self.runner.stop()
+            self._takeoff_rel = rel
+            self._set_mode("TAKEOFF", announce=False)
+            self.event(SEV_INFO, f"Takeoff to {rel:.1f} m when armed")
+            return ACCEPTED, ""
+        return self._climb(rel, e)
+
+    def _climb(self, rel: float, e: StateEstimate) -> tuple[int, str]:
+        """Take off (armed) to ``rel`` m above home."""
         home_z = self.home.z if self.home else e.z
-        z_target = home_z - alt_rel
+        z_target = home_z - rel
         if self._is("TAKEOFF") and self.nav.behaviour == TAKEOFF and abs(self._takeoff_target - z_target) < 1e-3:
             return ACCEPTED, ""  # a repeat
         if self.in_air and e.z <= z_target + self.store.get("NAV_MC_ALT_RAD"):
             # PX4: already at or above the take-off altitude -> just hold
             self.runner.stop()
+            self.event(SEV_WARNING, "Already higher than takeoff altitude")
             if not self._is("HOLD"):
                 self._set_mode("HOLD")
                 self.nav.hold(e)
@@ -461,8 +509,17 @@ class Commander:
         self._takeoff_target = z_target
         self.nav.takeoff(e, z_target)
         self._lift_off()
-        self.event(SEV_INFO, f"Takeoff to {alt_rel:.1f} m")
+        self.event(SEV_INFO, f"Takeoff to {rel:.1f} m")
         return ACCEPTED, ""
+
+    def _home_alt_amsl(self) -> float | None:
+        """Home AMSL, m: the home position's, else (disarmed, before the first fix's home) the
+        estimator's ground altitude; None without a GPS origin."""
+        h = self.home
+        if h is not None and math.isfinite(h.alt):
+            return h.alt
+        f = self.frame
+        return f.alt0 if f is not None else None
 
     def land(self, now_us: int | None = None, from_mode: bool = False) -> tuple[int, str]:
         if not self.armed:
@@ -479,6 +536,7 @@ class Commander:
         return ACCEPTED, ""
 
     def rtl(self, now_us: int | None = None) -> tuple[int, str]:
+        """Return to the closest of home and the rally points (PX4's RTL_TYPE 0: fc/rtl.py)."""
         if self.fs.blind is not None:
             return self._deny("RTL", "blind landing in progress (no sensor data)")
         if not self.armed or not self.in_air:
@@ -490,17 +548,29 @@ class Commander:
         self.runner.stop()
         self._set_mode("RTL")
         e = self.latest_estimate()
-        z_rtl = min(e.z, self.home.z - self.store.get("RTL_RETURN_ALT"))
-        if self.fs.no_climb:
-            z_rtl = e.z  # low thrust margin: return at the current altitude
-        self._rtl_phase = "climb"
-        self.nav.goto(e, e.x, e.y, z_rtl)
+        dest = self._rtl_destination(e)
+        self.event(SEV_INFO, self.return_.start(e, dest, climb=not self.fs.no_climb))
         return ACCEPTED, ""
 
+    def _rtl_destination(self, e: StateEstimate) -> tuple[float, float, float]:
+        """Home, or a rally point closer than home (2-D from here, by more than NAV_ACC_RAD)."""
+        h = self.home
+        best, best_d = (h.x, h.y, h.z), math.hypot(e.x - h.x, e.y - h.y)
+        margin = self.store.get("NAV_ACC_RAD")
+        home_alt = h.alt if math.isfinite(h.alt) else (self.frame.alt0 if self.frame else 0.0)
+        for p in rally_points(self.rally, self.frame, home_alt):
+            d = math.hypot(e.x - p[0], e.y - p[1])
+            if d + margin < best_d:
+                best, best_d = p, d
+        return best
+
     def reposition(self, lat: float, lon: float, alt_amsl: float, yaw: float = math.nan,
-                   speed: float = math.nan, now_us: int | None = None) -> tuple[int, str]:
+                   speed: float = math.nan, now_us: int | None = None, change_mode: bool = True
+                   ) -> tuple[int, str]:
         """DO_REPOSITION: fly to (lat, lon, alt AMSL) and hold there (mode HOLD). NaN (or lat=lon=0)
-        keeps the current horizontal position, NaN alt the current altitude."""
+        keeps the current horizontal position, NaN alt the current altitude. Without
+        ``change_mode`` (p2's MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) only a vehicle already in HOLD
+        is moved (PX4: the reposition belongs to its loiter mode)."""
         for n, v in (("latitude", lat), ("longitude", lon), ("altitude", alt_amsl), ("yaw", yaw), ("speed", speed)):
             if math.isinf(v):
                 return self.refuse("Reposition", f"{n} is infinite")
@@ -510,6 +580,8 @@ class Commander:
             return self._deny("Reposition", "not flying")
         if self.fs.blind is not None:
             return self._deny("Reposition", "blind landing in progress (no sensor data)")
+        if not change_mode and not self._is("HOLD"):
+            return self._deny("Reposition", f"in {self.mode}: set CHANGE_MODE (param2 bit 0) to switch to HOLD")
         frame = self.frame
         if frame is None:
             return self._deny("Reposition", "no global position")
@@ -523,6 +595,9 @@ class Commander:
             return self.refuse("Reposition", f"altitude {alt_amsl:.3g} m is not plausible")
         z = frame.to_local(frame.lat0, frame.lon0, alt_amsl)[2] if math.isfinite(alt_amsl) else math.nan
         why = self.env.check_target(self._home_xyz(), x, y, z)
+        if not why and math.isfinite(x) and math.isfinite(y):
+            v = self.geofence.violation(frame, x, y)
+            why = f"outside the geofence ({v})" if v else ""
         if why:
             return self._deny("Reposition", why)
         if self.fs.no_climb and math.isfinite(z) and z < e.z - 0.1:
@@ -569,16 +644,27 @@ class Commander:
             self.runner.jump(seq, self.latest_estimate(), self.in_air)
         return True
 
-    def replace_mission(self, items: list) -> None:
-        """The link uploaded (or cleared, with ``[]``) the mission."""
-        self.mission.replace(items)
-        self.mission_changed()
+    def store_of(self, mission_type: int) -> M.MissionStore:
+        """The mission (0), fence (1) or rally (2) list."""
+        return {M.TYPE_FENCE: self.fence, M.TYPE_RALLY: self.rally}.get(mission_type, self.mission)
+
+    def replace_mission(self, items: list, mission_type: int = M.TYPE_MISSION) -> None:
+        """The link uploaded (or cleared, with ``[]``) the mission, the fence or the rally points."""
+        if mission_type == M.TYPE_ALL:
+            for t in (M.TYPE_MISSION, M.TYPE_FENCE, M.TYPE_RALLY):
+                self.replace_mission(list(items), t)
+            return
+        self.store_of(mission_type).replace(items)
+        if mission_type == M.TYPE_MISSION:
+            self.mission_changed()
+        elif mission_type == M.TYPE_FENCE:
+            self._breach = ""
 
     def mission_item_outside(self, item: M.MissionItem) -> str:
-        """'' if an uploaded navigation item's target is inside the flight envelope (or cannot be
-        judged yet: no GPS origin; the mission start checks it then), else why not."""
+        """'' if an uploaded navigation item's target is inside the flight envelope and the fence
+        (or cannot be judged yet: no GPS origin; the mission start checks it then), else why not."""
         frame = self.frame
-        if frame is None or not item.is_nav or item.frame not in M.GLOBAL_FRAMES:
+        if frame is None or not item.is_nav or item.frame not in M.GLOBAL_FRAMES or item.mission_type != 0:
             return ""
         home_alt = self.home.alt if self.home and math.isfinite(self.home.alt) else frame.alt0
         return self.item_outside(item, frame, home_alt)
@@ -601,18 +687,29 @@ class Commander:
                 self.nav.hold(self.latest_estimate())
                 self.event(SEV_WARNING, "Mission changed in flight: holding")
 
-    def change_speed(self, speed: float) -> tuple[int, str]:
-        """DO_CHANGE_SPEED as a command: horizontal speed of the current and later legs (m/s)."""
+    def change_speed(self, speed: float, kind: float = 1.0) -> tuple[int, str]:
+        """DO_CHANGE_SPEED as a command: ``kind`` (p1) 0 / 1 horizontal, 2 climb, 3 descent speed
+        of the current and later legs = ``speed`` (p2, m/s; -1 unchanged, -2 the default)."""
         if math.isinf(speed):
             return self.refuse("Change speed", "speed is infinite")
-        if not (math.isfinite(speed) and speed > 0):
-            return ACCEPTED, ""  # -1 / -2: no change
-        speed, said = self.env.clamp_speed(speed)
-        if said:
-            self.event(SEV_WARNING, f"Change speed: {said}")
-        self.runner.speed_xy = speed
-        if self.nav.behaviour == GOTO:
-            self.nav.set_speed(speed)
+        k = int(kind) if math.isfinite(kind) else 1
+        if k not in (0, 1, 2, 3):
+            return self.refuse("Change speed", f"speed type (param1) {kind:g}: 0 / 1 ground, 2 climb, 3 descent")
+        if not (math.isfinite(speed) and (speed > 0 or speed == -2.0)):
+            return ACCEPTED, ""  # -1 (or 0): no change
+        r = self.runner
+        if k in (0, 1):
+            if speed > 0:
+                speed, said = self.env.clamp_speed(speed)
+                if said:
+                    self.event(SEV_WARNING, f"Change speed: {said}")
+            r.speed_xy = speed if speed > 0 else math.nan
+            if self.nav.behaviour == GOTO:
+                self.nav.set_speed(speed if speed > 0 else self.store.get("MPC_XY_CRUISE"))
+        elif k == 2:
+            r.speed_up = speed if speed > 0 else math.nan
+        else:
+            r.speed_down = speed if speed > 0 else math.nan
         return ACCEPTED, ""
 
     def set_gripper(self, action: int) -> tuple[int, str]:
@@ -732,6 +829,9 @@ class Commander:
         if it.command == M.NAV_LAND:
             z = math.nan  # a landing ends on the ground, wherever its altitude says
         why = self.env.check_target(self._home_xyz(), x, y, z)
+        if not why and math.isfinite(x) and math.isfinite(y):
+            v = self.geofence.violation(frame, x, y)
+            why = f"geofence violation ({v})" if v else ""
         return f"item {it.seq}: {why}" if why else ""
 
     def gcs_heartbeat(self, now_us: int) -> None:
@@ -789,6 +889,89 @@ class Commander:
             self.gripper = r.gripper
             self.event(SEV_INFO, "Gripper: " + ("release" if r.gripper > 0 else "grab"))
             r.gripper = None
+        while r.requests:
+            req = r.requests.pop(0)
+            if req[0] == "rtl":  # NAV_RETURN_TO_LAUNCH: RTL flies the rest (PX4 issues the command)
+                self.event(SEV_INFO, "Mission: return to launch")
+                self._mission_done_told = True
+                if self.rtl()[0] != ACCEPTED:
+                    self.land()
+            elif req[0] == "set_home":
+                self.set_home(*req[1:])
+            elif req[0] == "say":
+                self.event(req[1], req[2])
+
+    def set_home(self, lat: float = math.nan, lon: float = math.nan, alt_amsl: float = math.nan
+                 ) -> tuple[int, str]:
+        """DO_SET_HOME: home here (no arguments, or NaN), else at (lat, lon, alt AMSL)."""
+        frame = self.frame
+        if frame is None:
+            return self._deny("Set home", "no global position")
+        if not (math.isfinite(lat) and math.isfinite(lon)):
+            self._set_home(self.latest_estimate())
+        else:
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt_amsl)):
+                return self.refuse("Set home", "position out of range")
+            x, y, z = frame.to_local(lat, lon, alt_amsl)
+            yaw = self.home.yaw if self.home is not None else self.latest_estimate().yaw
+            self.home = Home(lat, lon, alt_amsl, x, y, z, yaw)
+            self.home_version += 1
+        self.event(SEV_INFO, f"Home set at {self.home.alt:.1f} m AMSL")
+        return ACCEPTED, ""
+
+    def land_start(self, now_us: int | None = None) -> tuple[int, str]:
+        """MAV_CMD_DO_LAND_START: fly the mission from its DO_LAND_START marker."""
+        k = self.runner.land_start_index()
+        if k < 0:
+            return self._deny("Land start", "no DO_LAND_START in the mission")
+        self.mission.set_current(k)
+        self.runner.finished = False
+        return self.mission_start(math.nan, now_us)
+
+    # --- geofence -------------------------------------------------------------------------------
+    def fence_violation(self, x: float, y: float, z: float) -> str:
+        """'' if the local point is inside the uploaded fence and GF_MAX_HOR_DIST / GF_MAX_VER_DIST
+        of home, else which limit it breaks."""
+        why = self.geofence.violation(self.frame, x, y)
+        if why:
+            return f"geofence: {why}"
+        hx, hy, hz = self._home_xyz()
+        env = self.env
+        if math.hypot(x - hx, y - hy) > env.max_hor:
+            return f"more than GF_MAX_HOR_DIST {env.max_hor:g} m from home"
+        if hz - z > env.max_ver:
+            return f"more than GF_MAX_VER_DIST {env.max_ver:g} m above home"
+        return ""
+
+    def _fence_step(self, now_us: int, est: StateEstimate) -> None:
+        """In the air, every FENCE_CHECK_S: a breach triggers GF_ACTION once (until back inside)."""
+        if now_us < self._fence_due_us:
+            return
+        self._fence_due_us = now_us + int(FENCE_CHECK_S * 1e6)
+        why = self.fence_violation(est.x, est.y, est.z)
+        if not why:
+            if self._breach:
+                self._breach = ""
+                self.event(SEV_INFO, "Geofence: back inside")
+            return
+        if self._breach:
+            return
+        self._breach = why
+        act = int(self.store.get("GF_ACTION"))
+        if act == GF_NONE:
+            return
+        what = {GF_HOLD: "HOLD", GF_RETURN: "RTL", GF_TERMINATE: "LAND (no flight termination here)",
+                GF_LAND: "LAND"}.get(act, "warning")
+        self.event(SEV_CRITICAL, f"Geofence breached ({why}): {what}")
+        if act == GF_HOLD:
+            self.runner.stop()
+            self._set_mode("HOLD", announce=False)
+            self.nav.hold(est, *self._stop_point(est))
+        elif act == GF_RETURN:
+            if self.rtl()[0] != ACCEPTED:
+                self.land()
+        elif act in (GF_TERMINATE, GF_LAND):
+            self.land()
 
     # --- the step -------------------------------------------------------------------------------
     PERIOD_US = 4000  # the commander and navigator run at 250 Hz of simulated time (at most)
@@ -874,6 +1057,8 @@ class Commander:
             return nav.sp
 
         self._failsafes(now_us, est, dt)
+        if self.in_air:
+            self._fence_step(now_us, est)
 
         # on the ground: idle unless something asks to fly
         if not self.in_air:
@@ -915,7 +1100,9 @@ class Commander:
             if self.runner.active:
                 self._mission_done_told = False
         elif mt == _RTL_T:
-            self._rtl_step(est)
+            text = self.return_.update(dt, est)
+            if text:
+                self.event(SEV_INFO, text)
 
         if landed_now and self.in_air:
             self.in_air = False
@@ -939,16 +1126,6 @@ class Commander:
         on the ground)."""
         st = self.core.controller_status()
         return st.thrust_n / self._hover_thrust(st.mass_hat)
-
-    def _rtl_step(self, est: StateEstimate) -> None:
-        nav = self.nav
-        h = self.home
-        if self._rtl_phase == "climb" and nav.reached:
-            self._rtl_phase = "return"
-            nav.goto(est, h.x, h.y, nav.target[2])
-        elif self._rtl_phase == "return" and nav.reached:
-            self._rtl_phase = "land"
-            nav.land(est, h.x, h.y)
 
     def _failsafes(self, now_us: int, est: StateEstimate, dt: float) -> None:
         """The failsafes that land or hold (fc/failsafe.py); only in the air."""
@@ -1014,7 +1191,7 @@ class Commander:
         fs = self.fs
         if name == "thrust_margin":
             fs.no_climb = True
-        landing = self._is("LAND") or (self._is("RTL") and self._rtl_phase == "land")
+        landing = self._is("LAND") or (self._is("RTL") and self.return_.landing)
         if not any(r["name"] == name and r["safe_t_us"] is None for r in fs.history):
             fs.note(name, self.now_us, self.clock(), "LAND")
         fs.active = fs.active or name

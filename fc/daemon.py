@@ -65,7 +65,9 @@ _msg_to_sensor = hil.msg_to_sensor
 @dataclass
 class DaemonConfig:
     sim: hil.Endpoint = field(default_factory=lambda: hil.parse_endpoint(hil.DEFAULT_SIM_ENDPOINT))
-    gcs: list = field(default_factory=list)  # list of hil.Endpoint (udp)
+    gcs: list = field(default_factory=list)  # ground-station links (fc.links.gcs.LinkConfig)
+    sysid: int = 1  # MAVLink system id (instance + 1)
+    instance: int = 0
     realtime: bool = False
     rate_hz: float = 500.0
     log_dir: str | None = None
@@ -133,7 +135,7 @@ class Daemon:
                                        info={"sim": str(cfg.sim), "mode": "lockstep" if self.lockstep else "realtime"})
             store.subscribe(self._log_param)
         try:
-            self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core,
+            self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core, sysid=cfg.sysid,
                                  on_text=self._log_text if self.logger is not None else None,
                                  comm_errors=self._hil_errors)
             self.link = hil.open_fc_link(cfg.sim)

@@ -2,8 +2,8 @@
 
 Defaults are chosen for the paper's small vehicle (0.486 kg, flights of a metre or two), not for
 PX4's 2 kg reference quad: PX4's MIS_TAKEOFF_ALT is 2.5 m and NAV_ACC_RAD 10 m; here 1.0 m and
-0.3 m. Every value is REAL32 on the wire; integer-valued ones (NAV_DLL_ACT, COM_ARM_WO_GPS) are
-rounded where used. All times are *simulated* seconds.
+0.3 m. The parameters PX4 declares INT32 (NAV_DLL_ACT, COM_ARM_WO_GPS, GF_ACTION) are INT32 here
+too; the others REAL32. All times are *simulated* seconds except where said.
 """
 from __future__ import annotations
 
@@ -26,7 +26,13 @@ PARAMS: list[ParamDef] = [
              "Heading error under which a waypoint with a finite yaw (p4) counts as reached "
              "(given up after 5 s, as PX4's MIS_YAW_TMT)"),
     ParamDef("RTL_RETURN_ALT", 1.5, 0.5, 100.0, "m",
-             "RTL: climb to at least this altitude above home before flying home, then land"),
+             "RTL: climb to at least this altitude above the destination (home or the closest rally point) "
+             "before flying there (PX4 default 60 m)"),
+    ParamDef("RTL_DESCEND_ALT", 1.0, 0.2, 100.0, "m",
+             "RTL: over the destination, descend to this altitude above it (at most the return altitude), "
+             "wait RTL_LAND_DELAY, then land (PX4 default 30 m)"),
+    ParamDef("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "s",
+             "RTL: hover this long at RTL_DESCEND_ALT before landing; -1: stay there (PX4's loiter)"),
     # --- land detector ---------------------------------------------------------------------------
     ParamDef("LNDMC_Z_VEL_MAX", 0.25, 0.05, 2.0, "m/s",
              "Land detector: vertical speed below which the vehicle may be on the ground"),
@@ -43,8 +49,9 @@ PARAMS: list[ParamDef] = [
              "Auto-disarm this long after landing (-1 or 0: never)"),
     ParamDef("COM_DISARM_PRFLT", 10.0, -1.0, 600.0, "s",
              "Auto-disarm this long after arming if the vehicle does not take off (-1 or 0: never)"),
-    ParamDef("COM_ARM_WO_GPS", 0.0, 0.0, 1.0, "",
-             "1: allow arming without a valid horizontal position (attitude and altitude still required)"),
+    ParamDef("COM_ARM_WO_GPS", 0, 0, 1, "",
+             "1: allow arming without a valid horizontal position (attitude and altitude still required)",
+             type="INT32", values=((0, "Require a position"), (1, "Allow arming without GPS"))),
     # --- failsafes -------------------------------------------------------------------------------
     ParamDef("COM_OF_LOSS_T", 0.5, 0.05, 60.0, "s",
              "Offboard loss timeout: OFFBOARD needs a setpoint this recent to engage and falls back "
@@ -52,9 +59,10 @@ PARAMS: list[ParamDef] = [
     ParamDef("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s",
              "Data-link loss timeout, WALL-CLOCK seconds (ground stations live in real time): no "
              "ground-station HEARTBEAT for this long, after one was seen, triggers NAV_DLL_ACT"),
-    ParamDef("NAV_DLL_ACT", 0.0, 0.0, 3.0, "",
+    ParamDef("NAV_DLL_ACT", 0, 0, 3, "",
              "Data-link loss action: 0 none (PX4 default), 1 HOLD then LAND after COM_DLL_LAND_T, "
-             "2 RTL, 3 LAND"),
+             "2 RTL, 3 LAND", type="INT32",
+             values=((0, "Disabled"), (1, "Hold mode"), (2, "Return mode"), (3, "Land mode"))),
     ParamDef("COM_DLL_LAND_T", 10.0, 0.0, 600.0, "s",
              "NAV_DLL_ACT 1: hold this long (simulated time) for the link to come back, then land"),
     ParamDef("COM_SNS_LOSS_T", 0.5, 0.05, 5.0, "s",
@@ -82,6 +90,11 @@ PARAMS: list[ParamDef] = [
     ParamDef("GF_MAX_HOR_DIST", 50.0, 0.0, 10000.0, "m",
              "Horizontal distance from home: targets beyond are refused (commands, mission items) or "
              "clamped to it (offboard setpoints); 0 = no limit (PX4 default 0)"),
+    ParamDef("GF_ACTION", 2, 0, 5, "",
+             "Geofence breach (the uploaded fence, GF_MAX_HOR_DIST, GF_MAX_VER_DIST) in the air: 0 none, "
+             "1 warning, 2 HOLD, 3 RTL, 4 terminate (here: LAND; no flight termination in this SITL), 5 LAND",
+             type="INT32", values=((0, "None"), (1, "Warning"), (2, "Hold mode"), (3, "Return mode"),
+                                   (4, "Terminate (LAND here)"), (5, "Land mode"))),
     ParamDef("GF_MAX_VER_DIST", 30.0, 0.0, 10000.0, "m",
              "Altitude above home: targets above are refused (commands, mission items) or clamped to "
              "it (offboard setpoints); 0 = no limit (PX4 default 0)"),

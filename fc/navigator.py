@@ -1,6 +1,7 @@
 """Navigation behaviours -> Setpoint: idle, hold, take-off, land, go-to (mission legs, reposition,
-RTL), offboard; the mission runner; the land (ground-contact) detector. No I/O, no mode logic: the
-commander decides *which* behaviour runs, this module decides *where* the vehicle should be.
+RTL legs), offboard; the land (ground-contact) detector. No I/O, no mode logic: the commander
+decides *which* behaviour runs, this module decides *where* the vehicle should be (missions:
+fc/mission_runner.py; return to launch: fc/rtl.py).
 
 All positions NED metres in the estimator's local frame, yaw radians, time in simulated seconds.
 Moving targets are ramped here (take-off climb, landing descent, a "carrot" along each leg) so the
@@ -12,8 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc import mission as M
-from fc.geometry import LocalFrame, wrap_pi
+from fc.geometry import wrap_pi
 from fc.messages import Setpoint, StateEstimate
 
 NAN = math.nan
@@ -63,6 +63,7 @@ class Navigator:
         self._x = self._y = self._z = self._yaw = NAN
         self._zr = NAN  # ramped z
         self._speed_xy = NAN
+        self._vz_max = NAN
         self._acc_rad = NAN
         self._yaw_t = 0.0
         self._yaw_fixed = False
@@ -107,9 +108,10 @@ class Navigator:
         self._descent_seen = False
 
     def goto(self, est: StateEstimate, x: float, y: float, z: float, speed_xy: float = NAN,
-             yaw: float = NAN, acc_rad: float = NAN, start: tuple | None = None) -> None:
+             yaw: float = NAN, acc_rad: float = NAN, start: tuple | None = None, vz_max: float = NAN) -> None:
         """Fly a straight leg from ``start`` (default: the current setpoint if holding, else the
-        current position) to (x, y, z); NaN coordinates keep the current one."""
+        current position) to (x, y, z); NaN coordinates keep the current one. ``speed_xy`` and
+        ``vz_max`` (m/s; NaN: MPC_XY_CRUISE, MPC_Z_V_AUTO) limit the speed along it."""
         if start is None:
             if self.behaviour in (HOLD, GOTO) and finite(self.sp.x, self.sp.y, self.sp.z):
                 start = (self.sp.x, self.sp.y, self.sp.z)
@@ -128,10 +130,20 @@ class Navigator:
         self._s = 0.0
         self._x, self._y, self._z = x, y, z
         self._speed_xy = speed_xy if (math.isfinite(speed_xy) and speed_xy > 0) else self.store.get("MPC_XY_CRUISE")
+        self._vz_max = vz_max if (math.isfinite(vz_max) and vz_max > 0) else NAN
         self._acc_rad = acc_rad if (math.isfinite(acc_rad) and acc_rad > 0) else self.store.get("NAV_ACC_RAD")
         self._yaw_t = 0.0
         self.reached = False
         self.ground_time = 0.0
+
+    def yaw_setpoint(self, est: StateEstimate) -> float:
+        """The heading the vehicle is asked to hold now (rad)."""
+        return self._kept_yaw(est)
+
+    def set_yaw(self, yaw: float) -> None:
+        """A new heading for the current hold or leg (rad; CONDITION_YAW turns with it)."""
+        if math.isfinite(yaw):
+            self._yaw = yaw
 
     def set_speed(self, speed_xy: float) -> None:
         """Change the horizontal speed of the current leg (DO_CHANGE_SPEED)."""
@@ -213,7 +225,7 @@ class Navigator:
         if L > 1e-6:
             # speed along the line so that neither the horizontal nor the vertical limit is exceeded
             hxy = math.hypot(ux, uy)
-            vz_max = self.store.get("MPC_Z_V_AUTO")
+            vz_max = self._vz_max if self._vz_max == self._vz_max else self.store.get("MPC_Z_V_AUTO")
             v = min(self._speed_xy / hxy if hxy > 1e-6 else math.inf, vz_max / abs(uz) if abs(uz) > 1e-6 else math.inf)
             p0 = self._p0
             s_proj = (est.x - p0[0]) * ux + (est.y - p0[1]) * uy + (est.z - p0[2]) * uz
@@ -257,18 +269,19 @@ class Navigator:
         low_thrust = thrust_ratio < self.store.get("LNDMC_LOW_T_THR") and slow_xy  # False for NaN
         landing = self.behaviour == LAND
         descending = pushing_down or landing  # LAND always commands a descent
-        if landing and not low_thrust:
-            # PX4's "hit ground": a LAND descent that was under way has stopped, while the thrust
-            # is below what hovering needs: something carries the weight. (A vehicle starting
-            # its descent has not been under way yet; one stopped in the air by its own thrust
-            # is at hover thrust.) Thrust below CONTACT_T_THR of hover for LNDMC_TRIG_TIME at
+        if descending and not low_thrust:
+            # PX4's "hit ground": a descent that is asked for (LAND's, once it was under way; or a
+            # setpoint CONTACT_ERR_M below the vehicle, in any mode) has stopped while the thrust
+            # is below what hovering needs: something carries the weight. (A vehicle starting its
+            # LAND descent has not been under way yet; one stopped in the air by its own thrust is
+            # at hover thrust.) Thrust below CONTACT_T_THR of hover for LNDMC_TRIG_TIME at
             # |vz| < LNDMC_Z_VEL_MAX cannot happen in free air: the vehicle would accelerate down
             # at 2 m/s^2 and be past that speed within 0.25 s.
             zv = self.store.get("LNDMC_Z_VEL_MAX")
             if est.vz > zv:
                 self._descent_seen = True
-            low_thrust = (self._descent_seen and -zv < est.vz < zv and thrust_ratio < CONTACT_T_THR
-                          and slow_xy)
+            low_thrust = ((self._descent_seen or pushing_down) and -zv < est.vz < zv
+                          and thrust_ratio < CONTACT_T_THR and slow_xy)
         if descending and low_thrust:
             self.ground_time += dt
         else:
@@ -277,186 +290,3 @@ class Navigator:
     @property
     def on_ground_detected(self) -> bool:
         return self.ground_time >= self.store.get("LNDMC_TRIG_TIME")
-
-
-# --- missions --------------------------------------------------------------------------------------
-class MissionRunner:
-    """Executes a :class:`fc.mission.MissionStore` through a :class:`Navigator`.
-
-    Reports through attributes the commander reads after each step: ``reached`` (list of seq
-    reached this step, for MISSION_ITEM_REACHED), ``gripper`` (+1 release / -1 grab / None),
-    ``finished``, ``landing`` / ``taking_off`` (for landed_state), ``error`` (text or None).
-    """
-
-    def __init__(self, store, nav: Navigator, mission: M.MissionStore):
-        self.store = store
-        self.nav = nav
-        self.mission = mission
-        self.active = False
-        self.finished = False
-        self.reached: list[int] = []
-        self.gripper: float | None = None
-        self.error: str | None = None
-        self.speed_xy = NAN
-        self.frame: LocalFrame | None = None
-        self.home_alt = 0.0
-        self._phase = ""
-        self._hold_left = 0.0
-        self._seq = -1
-
-    @property
-    def taking_off(self) -> bool:
-        return self.active and self._phase == "takeoff"
-
-    @property
-    def landing(self) -> bool:
-        return self.active and self._phase == "land"
-
-    def start(self, est: StateEstimate, frame: LocalFrame, home_alt_amsl: float, home_z: float,
-              in_air: bool, restart: bool = False) -> None:
-        self.frame = frame
-        self.home_alt = home_alt_amsl
-        self.home_z = home_z
-        self.active = True
-        self.error = None
-        self.reached = []
-        if restart or self.finished:
-            self.mission.current = 0
-        self.finished = False
-        self.speed_xy = NAN
-        self._seq = -1
-        self._begin(self.mission.current, est, in_air)
-
-    def stop(self) -> None:
-        self.active = False
-
-    def jump(self, seq: int, est: StateEstimate, in_air: bool) -> None:
-        if self.active:
-            self.finished = False
-            self._begin(seq, est, in_air)
-
-    def _begin(self, seq: int, est: StateEstimate, in_air: bool) -> None:
-        """Start item ``seq`` (executing DO items at once), or finish."""
-        items = self.mission.items
-        while True:
-            if seq >= len(items):
-                self._finish(est)
-                return
-            it = items[seq]
-            self.mission.current = seq
-            self._seq = seq
-            if seq == 0 and M.is_home_placeholder(it, self.home_alt):
-                seq += 1
-                continue
-            if it.command == M.DO_CHANGE_SPEED:
-                if it.param1 in (0.0, 1.0) and it.param2 > 0:
-                    self.speed_xy = it.param2
-                elif it.param1 in (0.0, 1.0) and it.param2 == -2:
-                    self.speed_xy = NAN  # -2: back to default
-                self.reached.append(seq)
-                seq += 1
-                continue
-            if it.command == M.DO_GRIPPER:
-                self.gripper = 1.0 if int(it.param2) == 0 else -1.0
-                self.reached.append(seq)
-                seq += 1
-                continue
-            break
-        x, y, z = M.item_local_target(it, self.frame, self.home_alt)
-        if not in_air and it.command != M.NAV_TAKEOFF:
-            # PX4: a mission started on the ground takes off (MIS_TAKEOFF_ALT) before its first item
-            alt = self.store.get("MIS_TAKEOFF_ALT")
-            z_to = min(self.home_z - alt, z) if it.command != M.NAV_LAND else self.home_z - alt
-            self._phase = "implicit_takeoff"
-            self.nav.takeoff(est, z_to)
-            return
-        self._start_nav_item(it, x, y, z, est)
-
-    def _start_nav_item(self, it: M.MissionItem, x: float, y: float, z: float, est: StateEstimate) -> None:
-        if it.command == M.NAV_TAKEOFF:
-            self._phase = "takeoff"
-            if est.z <= z + self.store.get("NAV_MC_ALT_RAD"):
-                # already at or above the take-off altitude: the item is done
-                self.nav.hold(est)
-                self._phase = "done"
-            else:
-                self.nav.takeoff(est, z)
-        elif it.command == M.NAV_LAND:
-            if math.isfinite(x) and math.isfinite(y) and math.hypot(x - est.x, y - est.y) > self.store.get("NAV_ACC_RAD"):
-                self._phase = "land_approach"
-                self.nav.goto(est, x, y, NAN, self.speed_xy)
-            else:
-                self._phase = "land"
-                self.nav.land(est, x, y)
-        else:  # WAYPOINT, LOITER_TIME
-            self._phase = "goto"
-            acc = it.param2 if it.command == M.NAV_WAYPOINT else NAN
-            yaw = math.radians(it.param4) if math.isfinite(it.param4) else NAN
-            self._hold_left = it.param1 if math.isfinite(it.param1) and it.param1 > 0 else 0.0
-            self.nav.goto(est, x, y, z, self.speed_xy, yaw, acc)
-
-    def _finish(self, est: StateEstimate) -> None:
-        self.finished = True
-        self.active = False
-        self._phase = ""
-        if self.nav.behaviour not in (LAND, IDLE):
-            self.nav.hold(est, *self._hold_point(est))
-        if self.mission.items:
-            self.mission.current = len(self.mission.items) - 1
-
-    def _hold_point(self, est: StateEstimate) -> tuple:
-        sp = self.nav.sp
-        if finite(sp.x, sp.y, sp.z):
-            return sp.x, sp.y, sp.z
-        return est.x, est.y, est.z
-
-    def update(self, dt: float, est: StateEstimate, in_air: bool, landed: bool) -> None:
-        """Advance after the navigator's step. ``landed``: touchdown was detected this step."""
-        if not self.active:
-            return
-        nav = self.nav
-        items = self.mission.items
-        if self._seq < 0 or self._seq >= len(items):
-            self._finish(est)
-            return
-        it = items[self._seq]
-        ph = self._phase
-        if ph == "implicit_takeoff":
-            if nav.reached:
-                x, y, z = M.item_local_target(it, self.frame, self.home_alt)
-                self._start_nav_item(it, x, y, z, est)
-        elif ph == "takeoff":
-            if nav.reached:
-                self._done(est)
-        elif ph == "done":
-            self._done(est)
-        elif ph == "goto":
-            if nav.reached:
-                if self._hold_left > 0:
-                    self._phase = "loiter"
-                    nav.hold(est, *nav.target)
-                else:
-                    self._done(est)
-        elif ph == "loiter":
-            self._hold_left -= dt
-            if self._hold_left <= 0:
-                self._done(est)
-        elif ph == "land_approach":
-            if nav.reached:
-                self._phase = "land"
-                nav.land(est, *nav.target[:2])
-        elif ph == "land":
-            if landed:
-                self.reached.append(self._seq)
-                self._begin_next_after_land(est)
-
-    def _done(self, est: StateEstimate) -> None:
-        self.reached.append(self._seq)
-        self._begin(self._seq + 1, est, True)
-
-    def _begin_next_after_land(self, est: StateEstimate) -> None:
-        # PX4 ends the mission on landing; any items after a LAND are not flown
-        self.finished = True
-        self.active = False
-        self._phase = ""
-        self.mission.current = len(self.mission.items) - 1

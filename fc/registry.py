@@ -4,15 +4,18 @@
 """
 from __future__ import annotations
 
+from fc.battery import PARAMS as _BATTERY
 from fc.control import PARAMS as _CONTROL
 from fc.estimation import PARAMS as _ESTIMATION
 from fc.nav_params import PARAMS as _NAV
 from fc.params import ParamDef, ParamStore
+from fc.sys_params import PARAMS as _SYS
 
 
 def all_param_defs() -> list[ParamDef]:
-    """Every parameter of the fc, in registry order (estimation, control, commander/navigation)."""
-    return list(_ESTIMATION) + list(_CONTROL) + list(_NAV)
+    """Every parameter of the fc, in registry order (estimation, control, commander/navigation,
+    system, battery)."""
+    return list(_ESTIMATION) + list(_CONTROL) + list(_NAV) + list(_SYS) + list(_BATTERY)
 
 
 def default_store() -> ParamStore:

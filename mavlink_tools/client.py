@@ -40,6 +40,43 @@ class Timeout(VehicleError):
     exit_code = 3
 
 
+_F32, _I32 = struct.Struct("<f"), struct.Struct("<i")
+STATUSTEXT_CHUNK = 50  # characters of one STATUSTEXT; longer texts come in chunks (MAVLink 2 id / chunk_seq)
+CHUNK_TIMEOUT_S = 2.0
+
+
+def int32_as_float(v: int) -> float:
+    """PX4's bytewise INT32 parameter encoding: the float whose bytes are the int32's."""
+    return _F32.unpack(_I32.pack(v))[0]
+
+
+def param_value(f: float, param_type: int) -> float:
+    """A PARAM_VALUE's value: REAL32 as it is, INT32 (PX4, bytewise) as the integer it carries."""
+    return float(_I32.unpack(_F32.pack(f))[0]) if param_type == ML.MAV_PARAM_TYPE_INT32 else f
+
+
+class StatustextChunks:
+    """Reassembles long STATUSTEXTs (MAVLink 2: the same ``id``, ``chunk_seq`` 0, 1, ...; the last
+    chunk is the first shorter than 50 characters). ``add`` returns the whole text when complete,
+    else None; a text whose chunks stop coming is returned as it is after CHUNK_TIMEOUT_S."""
+
+    def __init__(self):
+        self._open: dict[int, tuple[float, dict[int, str]]] = {}
+
+    def add(self, text_id: int, seq: int, text: str) -> str | None:
+        if not text_id:
+            return text
+        now = time.monotonic()
+        t0, parts = self._open.setdefault(text_id, (now, {}))
+        parts[seq] = text
+        if len(text) < STATUSTEXT_CHUNK:
+            del self._open[text_id]
+            return "".join(parts[k] for k in sorted(parts))
+        for k in [k for k, (t, _) in self._open.items() if now - t > CHUNK_TIMEOUT_S]:
+            del self._open[k]  # lost the end: drop what was there (bounded)
+        return None
+
+
 def mode_of(custom_mode: int) -> str:
     main = (custom_mode >> 16) & 0xFF
     sub = (custom_mode >> 24) & 0xFF
@@ -88,6 +125,8 @@ class Vehicle:
         self.on_message = on_message
         self._next_hb = 0.0
         self._params: dict[str, tuple[int, float]] = {}
+        self._param_types: dict[str, int] = {}  # name -> MAV_PARAM_TYPE, as the vehicle reported it
+        self._chunks = StatustextChunks()
         self._param_count = -1
         self._param_error: str | None = None
         self._param_error_code = 0
@@ -158,14 +197,17 @@ class Vehicle:
                 s.mass_est = m.value
         elif t == "STATUSTEXT":
             text = m.text.rstrip("\x00") if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
-            s.statustext.append((s.time_ms, m.severity, text))
+            text = self._chunks.add(m.id, m.chunk_seq, text)
+            if text is not None:
+                s.statustext.append((s.time_ms, m.severity, text))
         elif t == "MISSION_ITEM_REACHED":
             s.reached.setdefault(m.seq, s.time_ms)
         elif t == "MISSION_CURRENT":
             s.mission_current = m.seq
         elif t == "PARAM_VALUE":
             name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode()
-            self._params[name] = (m.param_index, m.param_value)
+            self._params[name] = (m.param_index, param_value(m.param_value, m.param_type))
+            self._param_types[name] = m.param_type
             self._param_count = m.param_count
         elif t == "PARAM_ERROR":
             name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode()
@@ -242,8 +284,25 @@ class Vehicle:
         self.command(ML.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0)
         self.wait(lambda: not self.state.armed, what="the disarmed heartbeat")
 
+    def home_alt_amsl(self, timeout: float = 3.0) -> float:
+        """Home's altitude AMSL, m (HOME_POSITION: asked for when not seen yet)."""
+        if "HOME_POSITION" not in self.state.last:
+            for _ in range(3):
+                self.command(ML.MAV_CMD_REQUEST_MESSAGE, ML.MAVLINK_MSG_ID_HOME_POSITION, raise_on_refusal=False)
+                try:
+                    self.wait(lambda: "HOME_POSITION" in self.state.last, timeout=timeout / 3, what="HOME_POSITION")
+                    break
+                except Timeout:
+                    continue
+            else:
+                raise Timeout("no HOME_POSITION from the vehicle (no GPS fix yet?)")
+        return self.state.last["HOME_POSITION"].altitude / 1000.0
+
     def takeoff(self, alt: float = math.nan) -> None:
-        self.command(ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
+        """Take off to ``alt`` m above home (NaN: the vehicle's MIS_TAKEOFF_ALT). NAV_TAKEOFF's p7 is
+        AMSL, as on PX4: home AMSL + ``alt`` is sent."""
+        p7 = self.home_alt_amsl() + alt if math.isfinite(alt) else math.nan
+        self.command(ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, p7)
 
     def land(self) -> None:
         self.command(ML.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
@@ -259,6 +318,8 @@ class Vehicle:
 
     # --- parameters ----------------------------------------------------------------------------
     def param_list(self, timeout: float | None = None) -> dict[str, float]:
+        """Every parameter (INT32 ones as ints): PARAM_REQUEST_LIST, asked again while nothing
+        comes, then the gaps one by one by index (as QGroundControl does)."""
         self._params.clear()
         self._param_count = -1
         self.mav.param_request_list_send(*self.target)
@@ -270,6 +331,9 @@ class Vehicle:
                 quiet_until = time.monotonic() + 0.5
             if 0 <= self._param_count <= len(self._params):
                 break
+            if time.monotonic() > quiet_until and self._param_count < 0:
+                self.mav.param_request_list_send(*self.target)  # nothing yet: ask again
+                quiet_until = time.monotonic() + 1.0
             if time.monotonic() > quiet_until and self._param_count >= 0:
                 # fill the gaps one by one, by index
                 have = {i for i, _ in self._params.values()}
@@ -298,12 +362,19 @@ class Vehicle:
         raise Timeout(f"no PARAM_VALUE for {name}")
 
     def param_set(self, name: str, value: float, timeout: float = 3.0) -> float:
+        """Set a parameter in its own type (REAL32, or INT32 in PX4's bytewise encoding: the type is
+        learnt from the vehicle first when not known yet)."""
+        if name not in self._param_types:
+            self.param_get(name, timeout)
+        ptype = self._param_types.get(name, ML.MAV_PARAM_TYPE_REAL32)
+        if ptype == ML.MAV_PARAM_TYPE_INT32 and not float(value).is_integer():
+            raise Refused(f"parameter {name} is an integer (INT32): {value:g}")
+        wire = int32_as_float(int(value)) if ptype == ML.MAV_PARAM_TYPE_INT32 else float(value)
         self._params.pop(name, None)
         self._param_error = None
         n_text = len(self.state.statustext)
         for _ in range(3):
-            self.mav.param_set_send(self.target[0], self.target[1], name.encode(), float(value),
-                                    ML.MAV_PARAM_TYPE_REAL32)
+            self.mav.param_set_send(self.target[0], self.target[1], name.encode(), wire, ptype)
             end = time.monotonic() + timeout / 3
             while time.monotonic() < end:
                 self.pump(0.05)

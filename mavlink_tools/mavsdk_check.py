@@ -4,10 +4,11 @@
                                          [--mass-kg 0.486 --mass-tol-pct 5] [--skip-flight]
 
 Connects as a ground station, waits for health (calibration, local/global position, home,
-armable), checks refusals (take-off while disarmed, offboard without setpoints, a parameter that does
-not exist, an out-of-range value), reads / sets / reads back MIS_TAKEOFF_ALT, arms, takes off,
-moves in OFFBOARD, repositions with goto_location, uploads the plan (imported by MAVSDK's own QGC
-importer) and flies it, reading MASS_EST through mavlink_direct, and ends landed and disarmed.
+armable), checks a take-off while disarmed (accepted, TAKEOFF mode, as PX4) and refusals (offboard
+without setpoints, a parameter that does not exist, an out-of-range value), reads / sets / reads
+back MIS_TAKEOFF_ALT, arms, takes off, moves in OFFBOARD, repositions with goto_location, returns
+to launch (landed, disarmed), uploads the plan (imported by MAVSDK's own QGC importer), arms,
+starts it and flies it, reading MASS_EST through mavlink_direct, and ends landed and disarmed.
 Prints ``ok STEP`` / ``FAIL STEP: why`` lines and a final JSON summary; exit 0 only if every step
 passed. MAVSDK can block inside C calls: run this under a hard process timeout.
 """
@@ -131,7 +132,13 @@ async def main_async(a) -> int:
             except Exception as exc:  # noqa: BLE001
                 return f"refused ({type(exc).__name__}: {getattr(exc, 'result', exc)})"
             raise StepFailed(f"{what} was accepted")
-        await step("refuse takeoff while disarmed", expect_error(action.takeoff(), "takeoff while disarmed"))
+        async def takeoff_disarmed():  # PX4 / QGroundControl: accepted, TAKEOFF mode, the climb starts on arming
+            await action.takeoff()
+            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 3, "TAKEOFF mode")
+            await action.hold()
+            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 3, "HOLD")
+            return "accepted (TAKEOFF mode, disarmed), then HOLD"
+        await step("takeoff accepted while disarmed", takeoff_disarmed())
         await step("refuse offboard without setpoints", expect_error(offboard.start(), "offboard without setpoints"))
 
         async def bad_range():
@@ -208,6 +215,19 @@ async def main_async(a) -> int:
             return f"east {p.position.east_m:.2f} m"
         await step("goto_location (DO_REPOSITION)", goto())
 
+        async def rtl():
+            await action.return_to_launch()
+            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 3, "RTL mode")
+            await _first(tel.subscribe_in_air(), lambda x: not x, 40, "on ground after RTL")
+            await _first(tel.subscribe_armed(), lambda x: not x, 15, "auto-disarm after RTL")
+            pv = await tel.position_velocity_ned()
+            d = math.hypot(pv.position.north_m, pv.position.east_m)
+            if d > 0.5:
+                raise StepFailed(f"landed {d:.2f} m from home")
+            return f"landed {d:.2f} m from home, disarmed"
+        if not await step("return_to_launch", rtl()):
+            return 1
+
         # --- mission with a payload drop ----------------------------------------------------
         async def fly_mission():
             imp = await mission.import_qgroundcontrol_mission(a.plan)
@@ -218,6 +238,10 @@ async def main_async(a) -> int:
             down = await mission.download_mission()
             if len(down) != len(items):
                 raise StepFailed(f"downloaded {len(down)} items, uploaded {len(items)}")
+            # MAVSDK's order: arm, then start (its arm switches a vehicle in MISSION to HOLD first, as
+            # PX4 once required); QGroundControl's MISSION-then-arm is tested with pymavlink
+            await action.arm()
+            await _first(tel.subscribe_armed(), lambda x: x, 3, "armed")
             await mission.start_mission()
             await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 3, "MISSION")
             last = None

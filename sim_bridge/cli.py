@@ -54,8 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Examples: `sim-bridge --speed 0 --scenario scenarios/mass_change.toml --log truth.csv`; "
                "`sim-bridge --listen tcp:127.0.0.1:4560` (then `fc --sitl --sim tcp:127.0.0.1:4560`).",
     )
-    p.add_argument("--listen", default="udp:127.0.0.1:4560", metavar="udp:HOST:PORT|tcp:HOST:PORT",
-                   help="HIL endpoint: UDP bind address (default udp:127.0.0.1:4560) or a TCP listener")
+    p.add_argument("-i", "--instance", type=_nonneg_int, default=0, metavar="N",
+                   help="instance N of PX4's multi-vehicle SITL (default 0): listens on 4560+N, where "
+                        "`fc --sitl -i N` looks")
+    p.add_argument("--listen", default=None, metavar="udp:HOST:PORT|tcp:HOST:PORT",
+                   help="HIL endpoint: UDP bind address (default udp:127.0.0.1:4560+N) or a TCP listener")
     p.add_argument("--scenario", metavar="FILE.toml", help="scenario file (default: Table I vehicle, no noise, no events)")
     p.add_argument("--duration", type=_positive_or_zero, metavar="S",
                    help="stop after S s of simulated time (default: the scenario's duration; 0 = until stopped)")
@@ -96,7 +99,7 @@ def _main(argv: list[str] | None) -> int:
     from fc.links import hil
 
     try:
-        ep = hil.parse_endpoint(args.listen)
+        ep = hil.parse_endpoint(args.listen or f"udp:127.0.0.1:{4560 + args.instance}")
     except ValueError as exc:
         return fail(f"--listen {exc}")
     if args.realtime and args.speed not in (0.0, 1.0):

@@ -130,10 +130,33 @@ def test_idle_on_ground_and_preflight_auto_disarm(rig):
     assert any("no takeoff" in t for t in rig.texts())
 
 
-def test_takeoff_refused_while_disarmed(rig):
-    res, why = rig.c.takeoff(math.nan, rig.t)
-    assert res == C.DENIED and "disarmed" in why
-    assert "Takeoff denied: disarmed" in rig.texts()
+def amsl(rig, rel: float) -> float:
+    """NAV_TAKEOFF's p7 (AMSL, PX4) for ``rel`` m above home."""
+    return rig.c.home.alt + rel
+
+
+def test_takeoff_accepted_while_disarmed_climbs_when_armed(rig):
+    """QGroundControl's Takeoff: NAV_TAKEOFF while disarmed (p7 AMSL), arm after the ACK."""
+    c = rig.c
+    assert c.takeoff(amsl(rig, 2.0), rig.t) == (C.ACCEPTED, "")
+    assert c.mode == "TAKEOFF" and not c.armed and not c.in_air
+    assert c.takeoff(amsl(rig, 2.0), rig.t) == (C.ACCEPTED, "")  # a repeat
+    rig.step(0.5)
+    assert rig.alt < 0.01  # nothing happens before arming
+    assert c.arm(rig.t)[0] == C.ACCEPTED
+    assert c.in_air and c.landed_state == C.LANDED_TAKEOFF
+    assert rig.step(until=lambda: c.mode == "HOLD", max_s=20)
+    assert rig.alt == pytest.approx(2.0, abs=0.25)
+    assert "Takeoff complete: HOLD" in rig.texts()
+
+
+def test_takeoff_mode_while_disarmed_climbs_to_mis_takeoff_alt(rig):
+    c = rig.c
+    assert c.set_mode(4, 2, rig.t)[0] == C.ACCEPTED and c.mode == "TAKEOFF"
+    assert any("Using minimum takeoff altitude" in t for t in rig.texts())
+    c.arm(rig.t)
+    assert rig.step(until=lambda: c.mode == "HOLD", max_s=20)
+    assert rig.alt == pytest.approx(rig.store.get("MIS_TAKEOFF_ALT"), abs=0.25)
 
 
 def test_takeoff_hold_land_autodisarm(rig):
@@ -167,8 +190,14 @@ def test_takeoff_hold_land_autodisarm(rig):
 def test_takeoff_altitude_argument_and_range(rig):
     c = rig.c
     c.arm(rig.t)
-    assert c.takeoff(0.0, rig.t)[0] == C.DENIED
-    assert c.takeoff(2.0, rig.t)[0] == C.ACCEPTED
+    assert c.takeoff(math.inf, rig.t)[0] == C.DENIED
+    assert c.takeoff(1e9, rig.t)[0] == C.DENIED  # not plausible
+    rig.texts()
+    assert c.takeoff(amsl(rig, 0.2), rig.t)[0] == C.ACCEPTED  # below home + MIS_TAKEOFF_ALT: raised to it
+    assert f"Using minimum takeoff altitude: {rig.store.get('MIS_TAKEOFF_ALT'):.2f} m" in rig.texts()
+    rig.step(until=lambda: c.mode == "HOLD", max_s=20)
+    assert rig.alt == pytest.approx(rig.store.get("MIS_TAKEOFF_ALT"), abs=0.25)
+    assert c.takeoff(amsl(rig, 2.0), rig.t)[0] == C.ACCEPTED
     rig.step(until=lambda: c.mode == "HOLD", max_s=20)
     assert rig.alt == pytest.approx(2.0, abs=0.25)
 
@@ -176,7 +205,7 @@ def test_takeoff_altitude_argument_and_range(rig):
 def test_takeoff_when_already_higher_holds(rig):
     c = rig.c
     _fly(rig, 2.0)
-    assert c.takeoff(1.0, rig.t)[0] == C.ACCEPTED
+    assert c.takeoff(amsl(rig, 1.0), rig.t)[0] == C.ACCEPTED
     assert c.mode == "HOLD"
     rig.step(2.0)
     assert rig.alt == pytest.approx(2.0, abs=0.1)
@@ -193,7 +222,7 @@ def test_offboard_left_when_setpoints_stop_even_disarmed(rig):
 def test_disarm_in_air_needs_force(rig):
     c = rig.c
     c.arm(rig.t)
-    c.takeoff(1.0, rig.t)
+    c.takeoff(amsl(rig, 1.0), rig.t)
     rig.step(2.0)
     res, why = c.disarm(rig.t)
     assert res == C.DENIED and "not landed" in why and c.armed
@@ -212,14 +241,14 @@ def test_mode_change_while_disarmed(rig):
     c = rig.c
     assert c.set_mode(4, 6, rig.t)[0] == C.ACCEPTED and c.mode == "LAND"
     c.arm(rig.t)
-    assert c.mode == "HOLD"  # arming out of LAND / TAKEOFF selects HOLD
+    assert c.mode == "HOLD"  # arming out of LAND (or RTL) selects HOLD
     assert c.set_mode(4, 3, rig.t) == (C.ACCEPTED, "")
 
 
 def _fly(rig, alt=1.0):
     c = rig.c
     c.arm(rig.t)
-    c.takeoff(alt, rig.t)
+    c.takeoff(amsl(rig, alt), rig.t)
     rig.step(until=lambda: c.mode == "HOLD", max_s=20)
     rig.step(0.5)
     rig.texts()
@@ -474,3 +503,21 @@ def test_commander_runs_at_250_hz_whatever_the_sample_rate():
     n = len(calls)
     c.update(1000, r.core.est)  # a restarted simulation
     assert len(calls) == n + 1
+
+
+def test_arming_after_a_finished_mission_does_not_fly_it_again(rig):
+    """A mission that ended with its landing stays finished: a plain arm (still in MISSION) does not
+    take off again; MISSION_START (or selecting MISSION again) does, from the first item."""
+    c = rig.c
+    c.replace_mission(_items(rig, [(M.NAV_TAKEOFF, 0, 0, 1.0, 0, 0), (M.NAV_LAND, 0, 0, 0.0, 0, 0)]))
+    c.set_mode(4, 4, rig.t)
+    c.arm(rig.t)
+    assert rig.step(until=lambda: not c.armed, max_s=60)
+    assert c.runner.finished and c.mode == "MISSION"
+    rig.texts()
+    assert c.arm(rig.t)[0] == C.ACCEPTED
+    rig.step(3.0)
+    assert not c.in_air and not c.runner.active and rig.alt < 0.05
+    assert any("Mission already flown" in t for t in rig.texts())
+    assert c.mission_start(math.nan, rig.t)[0] == C.ACCEPTED
+    assert c.runner.active and c.mission.current == 0 and c.in_air

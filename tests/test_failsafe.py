@@ -329,3 +329,29 @@ def test_land_detector_never_fires_in_the_air(alt):
     r = flying(alt=alt)
     t_touch, t_det, alt_det = _land_and_time_touchdown(r)
     assert alt_det < 0.005 and 0.0 < t_det - t_touch < 1.0, (alt_det, t_touch, t_det)
+
+
+def test_offboard_descent_to_the_ground_lands_and_disarms():
+    """Brought down to the ground in OFFBOARD (a setpoint below the ground, as a script landing by
+    setpoints does): the land detector sees the ground in any mode and COM_DISARM_LAND disarms
+    (PX4's behaviour). Until the touchdown is seen the mass adapts to the ground's push (LAND
+    freezes it for the whole descent); disarming resets it to ASMC_M0 anyway."""
+    r = Rig("scenarios/robust_hover.toml")
+    r.take_off(1.5)
+    c = r.c
+    m_flying = r.core.mass_hat
+    t0 = r.t
+
+    def setpoint():
+        c.offboard_setpoint(c.now_us, 1, 0b110111111000, 0.0, 0.0, 0.5, 0, 0, 0, 0, 0)  # 0.5 m below ground
+
+    setpoint()
+    assert c.set_mode(6, 0)[0] == 0
+    landed = r.run(20.0, lambda: (setpoint() if r.steps % 25 == 0 else None) or not c.in_air)
+    assert landed, r.texts()[-5:]
+    assert "Landing detected" in r.texts()
+    assert r.alt < 0.05
+    assert abs(r.core.mass_hat - m_flying) / m_flying < 0.15  # frozen once the touchdown is seen
+    assert r.run(2.0 + 1.0, lambda: (setpoint() if r.steps % 25 == 0 else None) or not c.armed)
+    assert any("Disarmed: landed" in t for t in r.texts())
+    assert r.t - t0 < 12.0

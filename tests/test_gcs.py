@@ -222,10 +222,10 @@ def test_targets(bench):
 
 
 def test_refusals_are_denied_with_statustext(bench):
-    ack = bench.command(ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    ack = bench.command(ML.MAV_CMD_NAV_RETURN_TO_LAUNCH)  # (a take-off while disarmed is accepted: PX4)
     assert ack.result == ML.MAV_RESULT_DENIED
     st = bench.wait("STATUSTEXT", sim_s=0.2)
-    assert st.text == "Takeoff denied: disarmed" and st.severity <= ML.MAV_SEVERITY_CRITICAL
+    assert st.text == "RTL denied: not flying" and st.severity <= ML.MAV_SEVERITY_CRITICAL
     ack = bench.command(ML.MAV_CMD_DO_SET_MODE, 1, 6, 0)  # OFFBOARD without setpoints
     assert ack.result == ML.MAV_RESULT_DENIED
     assert "setpoint" in bench.wait("STATUSTEXT", sim_s=0.2).text
@@ -326,7 +326,9 @@ def test_param_list_read_set(bench):
     pv = [m for m in msgs if m.get_type() == "PARAM_VALUE"]
     assert len(pv) == len(store)
     assert sorted(m.param_index for m in pv) == list(range(len(store)))
-    assert all(m.param_count == len(store) and m.param_type == ML.MAV_PARAM_TYPE_REAL32 for m in pv)
+    wire = {"FLOAT": ML.MAV_PARAM_TYPE_REAL32, "INT32": ML.MAV_PARAM_TYPE_INT32}
+    assert all(m.param_count == len(store) and m.param_type == wire[store.definition(m.param_id).type] for m in pv)
+    assert any(m.param_type == ML.MAV_PARAM_TYPE_INT32 for m in pv)  # PX4's INT32 ones (NAV_DLL_ACT, ...)
     assert {m.param_id for m in pv} == set(store.names())
     bench.mav.param_request_read_send(1, 1, b"", 3)
     m = bench.wait("PARAM_VALUE", sim_s=0.2)
@@ -373,32 +375,33 @@ def _wp(seq, n, e, alt, cmd=16, frame=6, p1=0.0, p2=0.0):
                 param4=math.nan, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=alt)
 
 
-def _upload(bench, items, legacy=False):
-    bench.mav.mission_count_send(1, 1, len(items), 0)
+def _upload(bench, items, legacy=False, mtype=0):
+    bench.mav.mission_count_send(1, 1, len(items), mtype)
     while True:
         m = bench.wait(None, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 0.3)
         if m is None or m.get_type() == "MISSION_ACK":
             return m
+        assert m.mission_type == mtype
         it = dict(items[m.seq], seq=m.seq)
         if legacy:
             it["x"], it["y"] = it["x"] * 1e-7, it["y"] * 1e-7
-            bench.mav.mission_item_send(1, 1, **it, mission_type=0)
+            bench.mav.mission_item_send(1, 1, **it, mission_type=mtype)
         else:
-            bench.mav.mission_item_int_send(1, 1, **it, mission_type=0)
+            bench.mav.mission_item_int_send(1, 1, **it, mission_type=mtype)
 
 
-def _download(bench, legacy=False):
-    bench.mav.mission_request_list_send(1, 1, 0)
-    count = bench.wait("MISSION_COUNT", sim_s=0.3).count
+def _download(bench, legacy=False, mtype=0):
+    bench.mav.mission_request_list_send(1, 1, mtype)
+    count = bench.wait("MISSION_COUNT", lambda m: m.mission_type == mtype, 0.3).count
     out = []
     for s in range(count):
         if legacy:
-            bench.mav.mission_request_send(1, 1, s, 0)
+            bench.mav.mission_request_send(1, 1, s, mtype)
             out.append(bench.wait("MISSION_ITEM", lambda m, s=s: m.seq == s, 0.3))
         else:
-            bench.mav.mission_request_int_send(1, 1, s, 0)
+            bench.mav.mission_request_int_send(1, 1, s, mtype)
             out.append(bench.wait("MISSION_ITEM_INT", lambda m, s=s: m.seq == s, 0.3))
-    bench.mav.mission_ack_send(1, 1, 0, 0)
+    bench.mav.mission_ack_send(1, 1, 0, mtype)
     return out
 
 
@@ -459,11 +462,9 @@ def test_mission_clear_set_current_fence_rally(bench):
     bench.mav.mission_clear_all_send(1, 1, 0)
     assert bench.wait("MISSION_ACK", sim_s=0.2).type == 0
     assert len(bench.c.mission) == 0
-    # geofence / rally: empty ones are fine (QGC uploads them with every plan), others unsupported
+    # geofence / rally: empty ones (QGC uploads them with every plan) clear them
     bench.mav.mission_count_send(1, 1, 0, ML.MAV_MISSION_TYPE_FENCE)
     assert bench.wait("MISSION_ACK", sim_s=0.2).type == 0
-    bench.mav.mission_count_send(1, 1, 2, ML.MAV_MISSION_TYPE_RALLY)
-    assert bench.wait("MISSION_ACK", sim_s=0.2).type == ML.MAV_MISSION_UNSUPPORTED
     bench.mav.mission_request_list_send(1, 1, ML.MAV_MISSION_TYPE_FENCE)
     assert bench.wait("MISSION_COUNT", sim_s=0.2).count == 0
 
@@ -569,8 +570,8 @@ def test_mavtool_exit_codes(standin, tmp_path):
     rc, out, err = mavtool("--url", f"udpin:127.0.0.1:{free_port()}", "--timeout", "1", "arm")
     assert rc == 3 and "no vehicle" in err
     tlog = tmp_path / "t.tlog"
-    rc, out, err = mavtool("--url", url, "--tlog", str(tlog), "takeoff", "2")
-    assert rc == 1 and "Takeoff denied: disarmed" in err
+    rc, out, err = mavtool("--url", url, "--tlog", str(tlog), "land")
+    assert rc == 1 and "Land denied: disarmed" in err
     rc, out, err = mavtool("--url", url, "param", "set", "MPC_LAND_SPEED", "99")
     assert rc == 1 and "outside" in err
     rc, out, err = mavtool("--url", url, "param", "get", "NO_SUCH_PARAM")
@@ -626,8 +627,8 @@ def test_sitl_mavsdk(sitl, tmp_path):
     s, port = _stack(sitl, speed=2)
     try:
         r = subprocess.run([PY, "-m", "mavlink_tools.mavsdk_check", "--url", f"udpin://127.0.0.1:{port}",
-                            "--mass-kg", "0.486", "--plan", str(ROOT / "missions" / "payload_drop.plan")],
-                           capture_output=True, text=True, timeout=120, cwd=ROOT, start_new_session=True)
+                            "--mass-kg", "0.486", "--plan", str(ROOT / "missions" / "payload_rtl.plan")],
+                           capture_output=True, text=True, timeout=150, cwd=ROOT, start_new_session=True)
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f"MAVSDK run exceeded its hard timeout\n{exc.stdout}\n{s.describe()}")
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith(("ok ", "FAIL ", "SUMMARY "))]

@@ -33,7 +33,13 @@ def test_local_frame_roundtrip_matches_estimator_projection():
     (M.MissionItem(0, 2, 211, param1=1, param2=0), M.MISSION_ACCEPTED),
     (M.MissionItem(0, 3, 19, param1=5, x=473977420, y=85455940, z=1.0), M.MISSION_ACCEPTED),
     (M.MissionItem(0, 3, 31000, x=1, y=1, z=1.0), M.MISSION_UNSUPPORTED),  # an unknown command
-    (M.MissionItem(0, 3, 20), M.MISSION_UNSUPPORTED),  # RTL as an item: not supported
+    (M.MissionItem(0, 2, 20), M.MISSION_ACCEPTED),  # RTL as an item (QGC's plans end with it)
+    (M.MissionItem(0, 2, 177, param1=0, param2=2), M.MISSION_ACCEPTED),  # DO_JUMP
+    (M.MissionItem(0, 2, 177, param1=1.5, param2=2), M.MISSION_INVALID_PARAM1),
+    (M.MissionItem(0, 2, 115, param1=math.nan), M.MISSION_INVALID_PARAM1),  # CONDITION_YAW
+    (M.MissionItem(0, 2, 93, param1=-1), M.MISSION_INVALID_PARAM1),  # NAV_DELAY
+    (M.MissionItem(0, 2, 203), M.MISSION_ACCEPTED),  # camera: accepted (and ignored when flown)
+    (M.MissionItem(0, 3, 5001, param1=3, x=1, y=1), M.MISSION_ERROR),  # a fence vertex in a mission
     (M.MissionItem(0, 1, 16, z=1.0), M.MISSION_UNSUPPORTED_FRAME),  # local frame
     (M.MissionItem(0, 3, 16, x=1, y=1, z=math.nan), M.MISSION_INVALID_PARAM7),
     (M.MissionItem(0, 3, 16, x=950000000, y=1, z=1.0), M.MISSION_INVALID_PARAM5_X),
@@ -42,6 +48,7 @@ def test_local_frame_roundtrip_matches_estimator_projection():
     (M.MissionItem(0, 3, 19, param1=-1, x=1, y=1, z=1.0), M.MISSION_INVALID_PARAM1),
 ])
 def test_validate_item(item, result):
+    """One item of a mission (mission_type 0)."""
     res, why = M.validate_item(item)
     assert res == result
     assert (why == "") == (result == M.MISSION_ACCEPTED)

@@ -77,8 +77,8 @@ def denied_with_reason(b: Bench, cmd, *p, text: str):
     (ML.MAV_CMD_COMPONENT_ARM_DISARM, (INF,), "param1 is infinite"),
     (ML.MAV_CMD_COMPONENT_ARM_DISARM, (1e30,), "use 1 arm, 0 disarm"),
     (ML.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, NAN, NAN, INF), "infinite"),
-    (ML.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, NAN, NAN, 1e30), "out of range"),
-    (ML.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, NAN, NAN, 40.0), "GF_MAX_VER_DIST"),
+    (ML.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, NAN, NAN, 1e30), "not plausible"),
+    (ML.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, NAN, NAN, 488.0 + 40.0), "GF_MAX_VER_DIST"),  # p7 AMSL
     (ML.MAV_CMD_NAV_LAND, (0, 0, 0, NAN, -INF), "infinite"),
     (ML.MAV_CMD_DO_SET_MODE, (129, NAN, 0), "not a number"),
     (ML.MAV_CMD_DO_SET_MODE, (129, 1e9, 0), "out of range"),

@@ -353,7 +353,7 @@ def test_fc_lockstep_contract(procs, tmp_path):
 
 # -- real flights ------------------------------------------------------------------------------
 def _arm_and_takeoff(s, alt: float, timeout: float = 20.0) -> None:
-    """Arm (retrying until the preflight checks pass) and take off to ``alt`` m."""
+    """Arm (retrying until the preflight checks pass) and take off to ``alt`` m above home."""
     c = s.gcs
     end = time.monotonic() + timeout
     ack = None
@@ -363,7 +363,11 @@ def _arm_and_takeoff(s, alt: float, timeout: float = 20.0) -> None:
             break
         time.sleep(0.05)
     assert ack is not None and ack.result == 0, f"arm refused: {ack} {c.statustext}\n" + s.describe()
-    ack = c.command_long(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt, timeout=2.0)
+    c.mav.command_long_send(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)  # REQUEST_MESSAGE HOME_POSITION
+    home = c.recv_match("HOME_POSITION", 3.0)
+    assert home is not None, s.describe()
+    p7 = home.altitude / 1000.0 + alt  # NAV_TAKEOFF's p7 is AMSL (PX4)
+    ack = c.command_long(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, p7, timeout=2.0)
     assert ack is not None and ack.result == 0, f"takeoff refused: {ack} {c.statustext}\n" + s.describe()
 
 

@@ -9,7 +9,8 @@
     mission.py   the mission protocol (mavlink_mission)
     services.py  heartbeat, SET_MODE, offboard setpoints, TIMESYNC, SETUP_SIGNING, FTP stub
 """
+from .link import LinkConfig, instance_links
 from .server import GcsServer, Telemetry
 from .streams import DEFAULT_RATES_HZ
 
-__all__ = ["DEFAULT_RATES_HZ", "GcsServer", "Telemetry"]
+__all__ = ["DEFAULT_RATES_HZ", "GcsServer", "LinkConfig", "Telemetry", "instance_links"]

@@ -25,11 +25,14 @@ if TYPE_CHECKING:  # pragma: no cover
 
 INT32_MAX = 2 ** 31 - 1  # COMMAND_INT x / y: 'not set'
 MAX_STREAM_RATE_US = 1000  # SET_MESSAGE_INTERVAL: at most 1 kHz
-# MAV_FRAME values DO_REPOSITION's z may come in relative to home (GLOBAL_RELATIVE_ALT and its _INT
-# alias; GLOBAL_TERRAIN_ALT(_INT), treated as relative: there is no terrain model)
+# MAV_FRAME values a positioned COMMAND_INT (DO_REPOSITION, NAV_TAKEOFF) may come in: z relative to
+# home (GLOBAL_RELATIVE_ALT and its _INT alias; GLOBAL_TERRAIN_ALT(_INT), treated as relative:
+# there is no terrain model) or AMSL
 RELATIVE_ALT_FRAMES = (ML.MAV_FRAME_GLOBAL_RELATIVE_ALT, ML.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                        ML.MAV_FRAME_GLOBAL_TERRAIN_ALT, ML.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
 AMSL_FRAMES = (ML.MAV_FRAME_GLOBAL, ML.MAV_FRAME_GLOBAL_INT)
+REPOSITION_FLAG_CHANGE_MODE = ML.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE  # DO_REPOSITION p2 bit 0
+RESULT_UNSUPPORTED_FRAME = 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME (common.xml; newer than pymavlink 2.4)
 
 Result = tuple[int, "Callable[[], None] | None"]
 
@@ -70,6 +73,8 @@ class Commands:
             ML.MAV_CMD_DO_SET_MISSION_CURRENT: self.set_mission_current,
             ML.MAV_CMD_DO_GRIPPER: self.gripper,
             ML.MAV_CMD_DO_CHANGE_SPEED: self.change_speed,
+            ML.MAV_CMD_DO_SET_HOME: self.set_home,
+            ML.MAV_CMD_DO_LAND_START: self.land_start,
             ML.MAV_CMD_SET_MESSAGE_INTERVAL: self.set_message_interval,
             ML.MAV_CMD_GET_MESSAGE_INTERVAL: self.get_message_interval,
             ML.MAV_CMD_REQUEST_MESSAGE: self.request_message,
@@ -119,13 +124,26 @@ class Commands:
             return c.disarm(now, force)[0], None
         return c.refuse("Arming", f"param1 {k.p1:g} (use 1 arm, 0 disarm)")[0], None
 
-    def takeoff(self, k: Command) -> Result:
+    def _amsl(self, k: Command, what: str) -> float | Result:
+        """p7 as an AMSL altitude (COMMAND_INT: by its frame), or the refusal (a Result)."""
         c = self.s.commander
-        alt = k.p7
-        home = c.vehicle_status().home
-        if k.frame in AMSL_FRAMES and math.isfinite(alt) and home is not None:
-            alt = alt - home.alt  # COMMAND_INT with an AMSL altitude
-        return c.takeoff(alt, self.s.now_us)[0], None
+        z = k.p7
+        if k.frame is None or k.frame in AMSL_FRAMES or not math.isfinite(z):
+            return z
+        if k.frame in RELATIVE_ALT_FRAMES:
+            home = c.vehicle_status().home
+            if home is None:
+                return c.deny(what, "no home position for an altitude relative to it")[0], None
+            return home.alt + z
+        c.deny(what, f"frame {k.frame} not supported (use GLOBAL 0, GLOBAL_RELATIVE_ALT 3 or their _INT 5, 6)")
+        return RESULT_UNSUPPORTED_FRAME, None
+
+    def takeoff(self, k: Command) -> Result:
+        """p7 AMSL (PX4, QGroundControl), accepted while disarmed (fc.commander.Commander.takeoff)."""
+        alt = self._amsl(k, "Takeoff")
+        if isinstance(alt, tuple):
+            return alt
+        return self.s.commander.takeoff(alt, self.s.now_us)[0], None
 
     def land(self, k: Command) -> Result:
         return self.s.commander.land(self.s.now_us)[0], None
@@ -147,15 +165,17 @@ class Commands:
         return c.set_mode(int(p2), int(p3) if math.isfinite(p3) else 0, self.s.now_us)[0], None
 
     def reposition(self, k: Command) -> Result:
+        """p1 ground speed (<= 0 or NaN: default), p2 MAV_DO_REPOSITION_FLAGS (CHANGE_MODE: switch to
+        HOLD; without it only a vehicle in HOLD moves), p4 yaw (rad), p5 / p6 lat / lon (NaN, or
+        COMMAND_INT's INT32_MAX: keep), p7 altitude (AMSL; COMMAND_INT by its frame)."""
         c = self.s.commander
-        alt = k.p7
-        if k.frame in RELATIVE_ALT_FRAMES and math.isfinite(alt):
-            home = c.vehicle_status().home
-            if home is None:
-                return c.deny("Reposition", "no home position")[0], None
-            alt = home.alt + alt
+        alt = self._amsl(k, "Reposition")
+        if isinstance(alt, tuple):
+            return alt
         speed = k.p1 if math.isfinite(k.p1) and k.p1 > 0 else math.nan
-        return c.reposition(k.p5, k.p6, alt, k.p4, speed, self.s.now_us)[0], None
+        flags = int(k.p2) if math.isfinite(k.p2) and 0 <= k.p2 < 2 ** 31 else 0
+        return c.reposition(k.p5, k.p6, alt, k.p4, speed, self.s.now_us,
+                            change_mode=bool(flags & REPOSITION_FLAG_CHANGE_MODE))[0], None
 
     def mission_start(self, k: Command) -> Result:
         return self.s.commander.mission_start(k.p1, self.s.now_us)[0], None
@@ -170,7 +190,23 @@ class Commands:
         return self.s.commander.set_gripper(int(k.p2) if math.isfinite(k.p2) else -1)[0], None
 
     def change_speed(self, k: Command) -> Result:
-        return self.s.commander.change_speed(k.p2)[0], None
+        """p1 speed type (0 / 1 ground, 2 climb, 3 descent), p2 speed (m/s; -1 no change, -2 default)."""
+        return self.s.commander.change_speed(k.p2, k.p1)[0], None
+
+    def set_home(self, k: Command) -> Result:
+        """p1 1: here; else p5 / p6 / p7 lat, lon, altitude (AMSL; COMMAND_INT by its frame)."""
+        c = self.s.commander
+        if math.isfinite(k.p1) and k.p1 >= 0.5:
+            return c.set_home()[0], None
+        alt = self._amsl(k, "Set home")
+        if isinstance(alt, tuple):
+            return alt
+        if not (math.isfinite(k.p5) and math.isfinite(k.p6) and math.isfinite(alt)):
+            return c.refuse("Set home", "latitude, longitude and altitude are needed (or param1 1: here)")[0], None
+        return c.set_home(k.p5, k.p6, alt)[0], None
+
+    def land_start(self, k: Command) -> Result:
+        return self.s.commander.land_start(self.s.now_us)[0], None
 
     def set_message_interval(self, k: Command) -> Result:
         s = self.s

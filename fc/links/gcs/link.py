@@ -39,6 +39,47 @@ SIGNING_KINDS = ("unsigned", "bad_signature", "replay")
 FLOOD_KINDS = ("flood", "oversize")
 
 
+# PX4 multi-vehicle SITL ports (instance N): the GCS link (QGroundControl) and the API link
+# (MAVSDK, MAVROS: PX4's "onboard" / offboard link)
+GCS_LOCAL_PORT, GCS_REMOTE_PORT = 18570, 14550  # local 18570 + N -> 14550
+API_LOCAL_PORT, API_REMOTE_PORT = 14580, 14540  # local 14580 + N -> 14540 + N
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One ground-station socket: the local address it binds (port 0: ephemeral) and the address it
+    sends to before anyone has talked to it. Every peer that sends to it is answered where it
+    sent from."""
+
+    remote: tuple[str, int]
+    local: tuple[str, int] = ("127.0.0.1", 0)
+    name: str = "gcs"
+    signing: SG.LinkSigning | None = None
+
+    def __str__(self) -> str:
+        host, port = self.local
+        how = f"udp:{host}:{port or '*'} -> udp:{self.remote[0]}:{self.remote[1]}"
+        if self.signing is not None:
+            how += " (signed)" if self.signing.enabled else " (accepts SETUP_SIGNING)"
+        return f"{self.name} {how}"
+
+
+def instance_links(instance: int, bind: str = "127.0.0.1", remote_host: str = "127.0.0.1") -> list[LinkConfig]:
+    """PX4 SITL's two links of instance N: GCS on bind:18570+N -> 14550, API on bind:14580+N ->
+    14540+N."""
+    return [LinkConfig((remote_host, GCS_REMOTE_PORT), (bind, GCS_LOCAL_PORT + instance), "gcs"),
+            LinkConfig((remote_host, API_REMOTE_PORT + instance), (bind, API_LOCAL_PORT + instance), "api")]
+
+
+def link_config(ep, bind: str = "127.0.0.1") -> LinkConfig:
+    """A LinkConfig as it is, or one for an endpoint to send to (a (host, port) tuple, an
+    fc.links.hil.Endpoint, 'udp:HOST:PORT', a signing.SignedEndpoint) on an ephemeral local port."""
+    if isinstance(ep, LinkConfig):
+        return ep
+    signing = ep.signing if isinstance(ep, SG.SignedEndpoint) else None
+    return LinkConfig(sockaddr(ep), (bind, 0), "gcs", signing)
+
+
 def sockaddr(ep) -> tuple[str, int]:
     """(host, port) from a (host, port) tuple, an fc.links.hil.Endpoint or 'udp:HOST:PORT'."""
     if isinstance(ep, str):
@@ -58,18 +99,18 @@ class Peer:
     sysid: int = 0
     compid: int = 0
     bucket: TokenBucket = field(default_factory=lambda: TokenBucket(FLOOD_RATE, FLOOD_BURST))
-    last_param_list: float = -1e9  # wall clock of its last PARAM_REQUEST_LIST
 
 
 class GcsLink:
     """One UDP socket: its peers, its encoder (sequence numbers), its message intervals."""
 
-    def __init__(self, endpoint, sysid: int, compid: int, bind_host: str, index: int = 0,
-                 signing: SG.LinkSigning | None = None):
-        self.endpoint = sockaddr(endpoint)
+    def __init__(self, cfg: LinkConfig, sysid: int, compid: int, index: int = 0):
+        self.cfg = cfg
+        self.endpoint = cfg.remote
         self.index = index
+        self.name = cfg.name
         self.sysid, self.compid = sysid, compid
-        self.signing = signing  # MAVLink 2 signing of this link (None: unsigned, the default)
+        self.signing = cfg.signing  # MAVLink 2 signing of this link (None: unsigned, the default)
         self.parser = self.new_parser()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
@@ -78,7 +119,12 @@ class GcsLink:
                 self.sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUF)
             except OSError:
                 pass
-        self.sock.bind((bind_host, 0))
+        try:
+            self.sock.bind(cfg.local)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(exc.errno, f"{cfg.name} link: cannot bind udp:{cfg.local[0]}:{cfg.local[1]}: "
+                          f"{exc.strerror}") from None
         self.enc = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.peers: dict[tuple, Peer] = {}
         self.interval_us: dict[int, int] = {}  # SET_MESSAGE_INTERVAL overrides (msg id -> us; -1 off)

@@ -36,7 +36,7 @@ from fc.messages import ControllerStatus, EstimatorStatus, GpsSample, StateEstim
 from fc.modes import SEV_INFO, SEV_WARNING
 
 from .commands import Commands
-from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink
+from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink, link_config
 from .mission import MissionProtocol
 from .params import ParamProtocol
 from .services import Services
@@ -78,9 +78,11 @@ class GcsServer:
     SYS_STATUS.errors_comm.
     """
 
-    def __init__(self, endpoints, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
+    def __init__(self, links, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
                  bind_host: str = "127.0.0.1", on_text: Callable[[int, str], None] | None = None,
                  comm_errors: Callable[[], int] | None = None):
+        """``links``: LinkConfig (fc.links.gcs.link) or endpoints to send to, each then on an
+        ephemeral port of ``bind_host``."""
         self.commander = commander
         self.store = store
         self.core = core
@@ -90,9 +92,8 @@ class GcsServer:
         self._comm_errors = comm_errors
         self.links: list[GcsLink] = []
         try:
-            for i, ep in enumerate(endpoints):
-                sg = ep.signing if isinstance(ep, SG.SignedEndpoint) else None
-                self.links.append(GcsLink(ep, sysid, compid, bind_host, i, sg))
+            for i, ep in enumerate(links):
+                self.links.append(GcsLink(link_config(ep, bind_host), sysid, compid, i))
         except BaseException:
             self.close()
             raise
@@ -216,6 +217,8 @@ class GcsServer:
                 if pc() > end:
                     count = POLL_MAX_DATAGRAMS
         self.flush()
+        if self.params.busy:
+            self.params.pump()
         return n
 
     def rx_error(self, kind: str, addr=None, detail: str = "") -> None:
@@ -334,6 +337,8 @@ class GcsServer:
         self._last_tick_us = now_us
         self.now_us = now_us
         self.flush()
+        if self.params.busy:
+            self.params.pump()
         nxt = self._next_stream_us
         if nxt is None or now_us >= nxt:  # O(1) per call while no stream is due
             if nxt is None:  # the intervals changed (or first tick): rebuild each link's schedule

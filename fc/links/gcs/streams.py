@@ -43,8 +43,17 @@ DEFAULT_RATES_HZ = {
 CAPABILITIES = (ML.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | ML.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | ML.MAV_PROTOCOL_CAPABILITY_MISSION_INT | ML.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | ML.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | ML.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 release (PX4 encoding)
+                | ML.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ML.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+# flight_sw_version (PX4 encoding major<<24 | minor<<16 | patch<<8 | type): the PX4 interface this
+# autopilot implements, 1.15.0 release -- QGroundControl warns below 1.4.1 ("unsupported
+# version") and MAVSDK / QGC decide PX4 behaviours on it; our own version (0.1.0) is in
+# flight_custom_version, where QGC and MAVSDK read the vendor version (bytes 2, 1, 0)
+PX4_INTERFACE_VERSION = (1, 15, 0)
+FLIGHT_SW_VERSION = ((PX4_INTERFACE_VERSION[0] << 24) | (PX4_INTERFACE_VERSION[1] << 16)
+                     | (PX4_INTERFACE_VERSION[2] << 8) | ML.FIRMWARE_VERSION_TYPE_OFFICIAL)
+OWN_VERSION = (0, 1, 0)
+FLIGHT_CUSTOM_VERSION = [OWN_VERSION[2], OWN_VERSION[1], OWN_VERSION[0], 0, 0, 0, 0, 0]
 VENDOR_UID_TAG = 0x41534D43  # 'ASMC', the high bytes of AUTOPILOT_VERSION.uid (low byte: sysid)
 
 SENSOR_BITS = {"gyro": ML.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": ML.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
@@ -247,8 +256,9 @@ class Streams:
                                              h.x, h.y, h.z, q, 0.0, 0.0, 0.0, self.s.now_us)
 
     def autopilot_version(self, link):
-        return link.enc.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
-                                                 [0] * 8, 0, 0, VENDOR_UID_TAG << 8 | self.s.sysid)
+        return link.enc.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0,
+                                                 FLIGHT_CUSTOM_VERSION, [0] * 8, [0] * 8, 0, 0,
+                                                 VENDOR_UID_TAG << 8 | self.s.sysid)
 
     def mission_current(self, link):
         vs = self.s.commander.vehicle_status()
