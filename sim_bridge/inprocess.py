@@ -13,14 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fc.airframe import Vehicle
+from fc.control import CONTROLLERS, controller_params
 from fc.core import FlightCore
 from fc.flightlog import TraceRecorder
 from fc.messages import Setpoint
 from fc.params import ParamStore, default_store
 from sim_bridge.scenario import Scenario
 from sim_bridge.world import World
-
-CONTROLLERS = {"asmc": 0, "pid": 1}
 
 OFFBOARD_MODE = 6 << 16  # PX4 custom_mode of OFFBOARD, logged as the in-process flight's mode
 TRUTH_KEYS = ("t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r", "mass",
@@ -47,7 +46,8 @@ class Trace:
 
 def make_store(scenario: Scenario, controller: str, overrides: dict | None = None) -> ParamStore:
     store = default_store()
-    store.set("FC_CTRL", CONTROLLERS[controller])
+    for k, v in controller_params(controller).items():  # the parameters that select it
+        store.set(k, v)
     if scenario.fc.mass_guess is not None:
         store.set("ASMC_M0", scenario.fc.mass_guess)
     for k, v in (overrides or {}).items():

@@ -81,7 +81,7 @@ class FcConfig:
     """What the flight controller is told at start (in-process loop and demo)."""
 
     mass_guess: float | None = None  # kg, the controller's initial mass estimate (None: its default)
-    controller: str = "asmc"  # "asmc" or "pid"
+    controller: str = "asmc"  # a name of fc.control.CONTROLLERS: "asmc", "pid", "px4_hte", ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,8 +280,9 @@ def _parse(data: dict, source: str) -> Scenario:
             _table(v, "fc", {"mass_guess", "controller"})
             mg = _num(v["mass_guess"], "fc.mass_guess", lo=0.0, lo_open=True) if "mass_guess" in v else None
             ctl = v.get("controller", "asmc")
-            if ctl not in ("asmc", "pid"):
-                raise ConfigError(f"fc.controller: unknown value {ctl!r} (use 'asmc' or 'pid')")
+            from fc.control import CONTROLLERS
+            if ctl not in CONTROLLERS:
+                raise ConfigError(f"fc.controller: unknown value {ctl!r} (use one of: {', '.join(CONTROLLERS)})")
             kw["fc"] = FcConfig(mass_guess=mg, controller=ctl)
     return Scenario(**kw)
 

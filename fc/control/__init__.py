@@ -9,6 +9,8 @@ Public API::
     PidController(vehicle, store)            same interface (mass_hat = nominal mass)
     Mixer(vehicle)                           .mix(wrench, u_out) -> bool (saturated)
     make_controller(vehicle, store)          the controller FC_CTRL selects (0 ASMC, 1 PID)
+    CONTROLLERS                              name -> the parameters that select it (asmc, pid, px4_hte)
+    controller_params(name)                  CONTROLLERS[name], or ValueError naming the known ones
     ControlChain(vehicle, store)             refgen -> controller -> mixer with idle / arming /
                                              FC_CTRL hand-over handled: .control(sp, est, dt, armed)
 """
@@ -30,6 +32,24 @@ PARAMS = list(_P_PID[:1]) + list(_P_ALT) + list(_P_ATT) + list(_P_POS) + list(_P
     + list(PARAMS_COMMON) + list(_P_CHAIN)
 
 
+# The controllers by name (bench rows, ``[fc] controller``, campaigns): the parameters that select
+# each one. ``pid`` and ``px4_hte`` are the same PX4 cascade without and with PX4's hover-thrust
+# estimator (MPC_USE_HTE, whose PX4 default is 1).
+CONTROLLERS: dict[str, dict[str, float]] = {
+    "asmc": {"FC_CTRL": 0.0},
+    "pid": {"FC_CTRL": 1.0, "MPC_USE_HTE": 0.0},
+    "px4_hte": {"FC_CTRL": 1.0, "MPC_USE_HTE": 1.0},
+}
+
+
+def controller_params(name: str) -> dict[str, float]:
+    """The parameters that select controller ``name`` (a copy); ValueError for an unknown name."""
+    try:
+        return dict(CONTROLLERS[name])
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})") from None
+
+
 def make_controller(vehicle: Vehicle, store):
     """The controller FC_CTRL selects: 0 -> AsmcController, 1 -> PidController."""
     return PidController(vehicle, store) if int(store.get("FC_CTRL")) == 1 else AsmcController(vehicle, store)
@@ -37,6 +57,7 @@ def make_controller(vehicle: Vehicle, store):
 
 __all__ = [
     "PARAMS", "ReferenceGenerator", "AsmcController", "PidController", "Mixer", "make_controller",
+    "CONTROLLERS", "controller_params",
     "ControlChain", "AltitudeAsmc", "AttitudeSmc", "ned_to_up", "wrap_pi", "accel_to_attitude",
     "sqrt_controller",
 ]

@@ -11,8 +11,16 @@ Structure and default gains are PX4's multicopter position / attitude / rate con
     rate_sp = MC_*_P (angle_d - angle)  (+ yaw-rate feed-forward), limited to MC_*RATE_MAX
     torque = scale_axis * (P e + I int(e) - D d(rate)/dt)    (PX4 normalised rate PID)
 
-* No hover-thrust estimator: ``m_nom = MPC_THR_HOVER thrust_max / g`` (MPC_THR_HOVER = 0: the
-  airframe's mass, i.e. 0.499 for Table I), and ``mass_hat`` is that nominal mass.
+* Hover thrust: PX4's position controller scales the collective by a hover thrust ``h``
+  (normalised): ``m_nom = h thrust_max / g``. It starts at MPC_THR_HOVER (0 = from the fc's
+  initial mass guess ASMC_M0, the same guess the ASMC starts from: 0.499 for Table I).
+  With ``MPC_USE_HTE`` = 1 (PX4's default; the ``px4_hte`` baseline) PX4's hover-thrust estimator
+  (:mod:`fc.estimation.hover_thrust`) runs on the measured vertical acceleration and the allocated
+  vertical thrust, and each valid estimate replaces ``h`` as in PX4's
+  ``PositionControl::updateHoverThrust``: the vertical velocity integrator is compensated,
+  ``i_z += (h_new - h) g / h_new``, so the thrust does not step. With ``MPC_USE_HTE`` = 0 (the
+  ``pid`` baseline) ``h`` stays the nominal value and only the integrator absorbs a mass change.
+  ``mass_hat`` is ``m_nom``, the mass the controller currently uses.
 * PX4's rate loop works in *normalised* torque (1 = the full authority its control allocator gives
   that axis). Here the output is multiplied by this vehicle's authority per axis,
   :meth:`Mixer.torque_scale_px4` (PX4's column normalisation of the allocation pseudo-inverse),
@@ -30,6 +38,7 @@ from __future__ import annotations
 import math
 
 from fc.airframe import G, Vehicle
+from fc.estimation.hover_thrust import HoverThrustEstimator
 from fc.messages import Reference, StateEstimate, Wrench
 from fc.params import ParamDef
 
@@ -55,7 +64,10 @@ PARAMS = [
     ParamDef("MPC_Z_VEL_I_ACC", 2.0, 0.0, 10.0, "1/s^2", "PID: vertical velocity integral gain"),
     ParamDef("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0, "", "PID: vertical velocity derivative gain"),
     ParamDef("MPC_THR_HOVER", 0.0, 0.0, 0.9, "",
-             "PID: hover collective thrust / thrust_max; 0 = from the airframe mass (0.499 for Table I)"),
+             "PID: hover collective thrust / thrust_max; 0 = from the initial mass guess ASMC_M0 (0.499 for Table I)"),
+    ParamDef("MPC_USE_HTE", 1.0, 0.0, 1.0, "",
+             "PID: 1 (>= 0.5) use the hover thrust estimator's estimate (PX4 default; the px4_hte baseline), "
+             "0 keep MPC_THR_HOVER (the pid baseline)"),
     ParamDef("MPC_VELD_LP", 5.0, 0.5, 50.0, "Hz", "PID: cut-off of the velocity-derivative low-pass"),
     ParamDef("MC_ROLL_P", 6.5, 0.0, 15.0, "1/s", "PID: roll angle gain"),
     ParamDef("MC_PITCH_P", 6.5, 0.0, 15.0, "1/s", "PID: pitch angle gain"),
@@ -88,6 +100,8 @@ class PidController(Tunable):
     dm_hat = 0.0
     adapting = False
     _BIND = (
+        ("MPC_USE_HTE", "use_hte_p", 1.0, False),
+        ("ASMC_M0", "m0", 1.0, False),
         ("MPC_XY_P", "kp_xy", 1.0, True),
         ("MPC_XY_VEL_P_ACC", "kv_xy", 1.0, True),
         ("MPC_XY_VEL_I_ACC", "ki_xy", 1.0, True),
@@ -130,10 +144,17 @@ class PidController(Tunable):
         self.scale_r, self.scale_p, self.scale_y = Mixer(vehicle).torque_scale_px4()
         self._dt = -1.0
         self.m_nom = vehicle.mass
+        self.hover_thrust = 0.5  # PX4 PositionControl::_hover_thrust (normalised collective)
+        self.hte = None
         self._bind_params(store)
+        self.hover_thrust = self._thr_hover0()
+        self.m_nom = self.hover_thrust * self.thrust_max / G
+        self.hte = HoverThrustEstimator(store, self.hover_thrust)
         self.wrench = Wrench()
         self.omega_bar = 0.0  # unused (interface parity with the ASMC)
-        self.adapt_enabled = False  # no estimator: interface parity
+        self.adapt_enabled = True  # the land detector's "airborne" (False = landed), as for the ASMC
+        self.achieved = None  # optional: the mixer's achieved Wrench (PX4: thrust minus unallocated)
+        self.hte_fused = False
         self.thrust_limited = False
         self.mix_rp_cut = False
         self.mix_yaw_cut = False
@@ -141,29 +162,66 @@ class PidController(Tunable):
         self._az_last = 0.0
         self.reset()
 
+    def _thr_hover0(self) -> float:
+        """MPC_THR_HOVER, or (0) the hover thrust of the initial mass guess ASMC_M0."""
+        h = self.thr_hover if self.thr_hover > 0.0 else self.m0 * G / self.thrust_max
+        return 0.05 if h < 0.05 else (0.9 if h > 0.9 else h)
+
+    @property
+    def use_hte(self) -> bool:
+        """True when the hover thrust estimator's estimate is used (MPC_USE_HTE)."""
+        return self.use_hte_p >= 0.5
+
     def _derive(self) -> None:
-        self.m_nom = self.thr_hover * self.thrust_max / G if self.thr_hover > 0.0 else self.vehicle.mass
         self._tan_tilt = math.tan(self.tilt_max)
         self._dt = -1.0
 
+    def _set_hover_thrust(self, h_new: float, bumpless: bool) -> None:
+        """Replace the hover thrust; ``bumpless``: the vertical integrator absorbs it (exact: the
+        thrust of the last step is unchanged)."""
+        m_old = self.m_nom
+        m_new = h_new * self.thrust_max / G
+        if bumpless and self._running and m_new > 0.0:
+            iz = self.iz + (G - self._az_last) * (1.0 - m_old / m_new)
+            self.iz = G if iz > G else (-G if iz < -G else iz)
+            self._az_last = G - (G - self._az_last) * m_old / m_new
+        self.hover_thrust = h_new
+        self.m_nom = m_new
+
     def _on_param_applied(self, attr: str) -> None:
-        if attr == "thr_hover":  # bumpless: the vertical integrator absorbs the new hover thrust
-            m_old = self.m_nom
-            m_new = self.thr_hover * self.thrust_max / G if self.thr_hover > 0.0 else self.vehicle.mass
-            if self._running and m_new > 0.0:
-                iz = self.iz + (G - self._az_last) * (1.0 - m_old / m_new)
-                self.iz = G if iz > G else (-G if iz < -G else iz)
-                self._az_last = G - (G - self._az_last) * m_old / m_new
+        if attr in ("thr_hover", "m0", "use_hte_p") and self.hte is not None:
+            h0 = self._thr_hover0()
+            self.hte.set_thr_hover(h0)
+            # PX4: MPC_THR_HOVER reaches the position controller only without the estimator
+            if not self.use_hte and h0 != self.hover_thrust:
+                self._set_hover_thrust(h0, bumpless=True)
 
     @property
     def mass_hat(self) -> float:
         return self.m_nom
 
-    def reset(self, est: StateEstimate | None = None, keep_mass: bool = True,
+    def reset(self, est: StateEstimate | None = None, keep_mass: bool = False,
               thrust: float | None = None) -> None:
-        """Integrators to zero (or, with ``thrust``, the vertical one such that U1 = thrust)."""
+        """Integrators to zero (or, with ``thrust``, the vertical one such that U1 = thrust).
+
+        ``keep_mass`` False (disarmed): the hover thrust goes back to its initial value (MPC_THR_HOVER
+        or ASMC_M0, as the ASMC's m_hat goes back to ASMC_M0) and the hover thrust estimator is reset
+        (PX4 resets it while disarmed). True (armed on the ground): both kept, the estimator is
+        told the vehicle has landed."""
         self._snap_gains()
         self._running = False
+        hte = self.hte
+        if not keep_mass:
+            h0 = self._thr_hover0()
+            self.hover_thrust = h0
+            self.m_nom = h0 * self.thrust_max / G
+            hte.set_thr_hover(h0)
+            hte.reset()
+        else:
+            hte.in_air = False
+            hte.valid = False
+            hte._valid_since = -1.0
+        self.hte_fused = False
         self.ix = self.iy = self.iz = 0.0
         if thrust is not None and thrust - thrust == 0.0 and self.m_nom > 0.0:
             iz = G - thrust / self.m_nom
@@ -211,6 +269,22 @@ class PidController(Tunable):
             self._dt = dt
             self._al_v = 1.0 - _exp(-TWO_PI * self.veld_lp * dt)
             self._al_d = 1.0 - _exp(-TWO_PI * self.dterm_hz * dt)
+        # ---- PX4's hover thrust estimator: the vertical thrust that acted over this step (the
+        # last command, or what the mixer allocated of it), rotated to the vertical
+        ach = self.achieved
+        t_last = ach.thrust if ach is not None else self.wrench.thrust
+        hte = self.hte
+        fused = hte.update(dt, True, not self.adapt_enabled, -z, vz, _sqrt(vx * vx + vy * vy),
+                           est.az_up, t_last * _cos(roll) * _cos(pitch) / self.thrust_max)
+        self.hte_fused = fused
+        if fused and hte.valid and self.use_hte:
+            h = hte.hover_thrust
+            if h != self.hover_thrust:  # PX4 PositionControl::updateHoverThrust
+                h = 0.05 if h < 0.05 else (0.9 if h > 0.9 else h)
+                iz = self.iz + (h - self.hover_thrust) * (G / h)
+                self.iz = G if iz > G else (-G if iz < -G else iz)
+                self.hover_thrust = h
+                self.m_nom = h * self.thrust_max / G
         # ---- position P -> velocity set-point
         kp = self.kp_xy
         vsx = ref.vx + kp * (ref.x - x)

@@ -2,10 +2,15 @@
 altitude (baro + accel inside the observer), horizontal position/velocity (GPS + accel).
 
 Public API: :data:`PARAMS`, :class:`Estimator`, :class:`SuperTwistingObserver`,
-:func:`levant_gains`; helpers in :mod:`fc.estimation.attitude` and :mod:`fc.estimation.geo`.
+:func:`levant_gains`, PX4's hover-thrust estimator (:class:`HoverThrustEstimator`,
+:class:`ZeroOrderHoverThrustEkf`, used by the ``px4_hte`` baseline); helpers in :mod:`fc.estimation.attitude` and :mod:`fc.estimation.geo`.
 See docs/ESTIMATION.md.
 """
-from fc.estimation.estimator import PARAMS, Estimator
+from fc.estimation.estimator import PARAMS as _P_EST, Estimator
+from fc.estimation.hover_thrust import PARAMS as _P_HTE, HoverThrustEstimator, ZeroOrderHoverThrustEkf
 from fc.estimation.sto import SuperTwistingObserver, levant_gains
 
-__all__ = ["PARAMS", "Estimator", "SuperTwistingObserver", "levant_gains"]
+PARAMS = list(_P_EST) + list(_P_HTE)
+
+__all__ = ["PARAMS", "Estimator", "SuperTwistingObserver", "levant_gains", "HoverThrustEstimator",
+           "ZeroOrderHoverThrustEkf"]
