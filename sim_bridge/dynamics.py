@@ -55,8 +55,11 @@ GROUND_LEVEL_TAU_S = 0.05  # s, time constant of the roll/pitch decay while rest
 class Plant:
     """The true vehicle. Plain float attributes (NED / FRD, SI); ``step`` is the hot path."""
 
-    def __init__(self, vehicle: Vehicle):
+    def __init__(self, vehicle: Vehicle, cg: Sequence[float] = (0.0, 0.0, 0.0)):
         self.vehicle = vehicle
+        # centre of gravity in body FRD relative to the rotors' centre (m): the thrust arms become
+        # r_i - cg (a scenario's [vehicle] cg; the fc is not told). Vertical thrust makes cg_z irrelevant.
+        self.cg = (float(cg[0]), float(cg[1]), float(cg[2]))
         self.mass: float = vehicle.mass  # kg, true total mass; may be changed at run time
         self.drag_coeff: float = DEFAULT_DRAG  # N/(m/s)
         self.ext_force_ned: list[float] = [0.0, 0.0, 0.0]  # N, external force, NED
@@ -93,8 +96,9 @@ class Plant:
         v, e = self.vehicle, self.motor_efficiency
         rs = v.rotors
         self._kT = tuple(v.b * e[i] for i in range(4))  # thrust N/(rad/s)^2
-        self._kx = tuple(-rs[i].y * v.b * e[i] for i in range(4))  # roll torque
-        self._ky = tuple(rs[i].x * v.b * e[i] for i in range(4))  # pitch torque
+        cx, cy = self.cg[0], self.cg[1]
+        self._kx = tuple(-(rs[i].y - cy) * v.b * e[i] for i in range(4))  # roll torque
+        self._ky = tuple((rs[i].x - cx) * v.b * e[i] for i in range(4))  # pitch torque
         self._kz = tuple(rs[i].spin * v.d * e[i] for i in range(4))  # yaw torque
 
     # -- state access ---------------------------------------------------------------------------

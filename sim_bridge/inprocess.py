@@ -15,6 +15,7 @@ import numpy as np
 from fc.airframe import Vehicle
 from fc.control import CONTROLLERS, controller_params
 from fc.core import FlightCore
+from fc.failsafe import Failsafes
 from fc.flightlog import TraceRecorder
 from fc.messages import Setpoint
 from fc.params import ParamStore, default_store
@@ -38,6 +39,7 @@ class Trace:
     truth: dict = field(default_factory=dict)
     steps: int = 0
     wall_s: float = 0.0
+    failsafes: list = field(default_factory=list)  # (t_s, name) of every failsafe that would have fired
 
     @property
     def steps_per_s(self) -> float:
@@ -58,13 +60,17 @@ def make_store(scenario: Scenario, controller: str, overrides: dict | None = Non
 def run(scenario: Scenario, controller: str | None = None, duration_s: float | None = None,
         record: bool = True, believed: Vehicle | None = None, params: dict | None = None,
         name: str = "") -> Trace:
-    """Fly one scenario in-process. ``believed`` is the vehicle model the fc uses (default:
-    Table I with the scenario's geometry: the fc knows its frame, not its true mass)."""
+    """Fly one scenario in-process. ``believed`` is the vehicle model the fc uses (default: the
+    scenario's ``[fc.airframe]``, else Table I with the scenario's geometry: the fc knows its frame,
+    not its true mass). The failsafe detectors of fc/failsafe.py watch every flying step (they do
+    not act: there is no commander here); ``Trace.failsafes`` lists what would have fired
+    (recorded flights only)."""
     controller = controller or scenario.fc.controller or "asmc"
     world = World(scenario)
     store = make_store(scenario, controller, params)
-    vehicle = believed or Vehicle(geometry=scenario.vehicle.geometry)
+    vehicle = believed or scenario.fc.airframe or Vehicle(geometry=scenario.vehicle.geometry)
     core = FlightCore(vehicle, store)
+    fs = Failsafes(store)  # watched, not acted on: the bench reports any failsafe that would fire
     dt_us = int(round(1e6 / scenario.rate_hz))
     n_steps = int(round((duration_s if duration_s is not None else scenario.duration_s) * scenario.rate_hz))
     sps = sorted(scenario.setpoints, key=lambda s: s.t)
@@ -73,6 +79,7 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
     rec = TraceRecorder()
     truth_rows: list = []
     armed = False
+    failsafes: list = []
     sample = world.first_sample()
     t0 = time.perf_counter()
     for _ in range(n_steps):
@@ -88,12 +95,16 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
             sp = Setpoint(x=s.x, y=s.y, z=s.z, yaw=s.yaw_rad)
             next_sp += 1
         cmd = core.control(sp, armed)
+        if record and core.flying:  # (frozen-IMU detection off: a noise-free hover repeats samples)
+            fsn = fs.imu_step(sample, core.dt, clearly_airborne=False) or fs.estimator_step(core, est, core.dt)
+            if fsn:
+                failsafes.append((t_s, fsn))
         if record:
             rec.log_step(core, OFFBOARD_MODE, armed, sample.time_us)
             truth_rows.append(world.truth_row())
         sample = world.step(cmd.u, cmd.gripper)
     wall = time.perf_counter() - t0
-    tr = Trace(scenario=name, controller=controller, steps=n_steps, wall_s=wall)
+    tr = Trace(scenario=name, controller=controller, steps=n_steps, wall_s=wall, failsafes=failsafes)
     if record and rec.rows:
         tr.fc = rec.to_dict()
         b = np.asarray(truth_rows, dtype=float)

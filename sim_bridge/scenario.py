@@ -7,8 +7,13 @@ unusable value raises :class:`fc.airframe.ConfigError` whose message names the k
 
 SPEC keys: ``seed``, ``rate_hz``, ``[vehicle]``, ``[payload] mass``, ``[noise]``, ``[[event]]`` with
 ``t`` and ``mass`` or ``force`` + ``duration``. Ours (see docs/SIMULATOR.md): ``duration``,
-``[home]``, ``[environment]``, ``[sensors]``, ``[fc]``, ``[[setpoint]]``, noise biases, and the event
-actions ``wind`` and ``motor_efficiency`` / ``motor`` + ``efficiency``.
+``[home]``, ``[environment]`` (drag, wind, Dryden turbulence), ``[sensors]`` (rates, IMU and GPS
+latency), ``[fc]`` (mass guess, controller, the believed ``[fc.airframe]``), ``[[setpoint]]``, noise
+biases, ``[vehicle] cg`` (centre-of-gravity offset, simulator only), and the event actions ``wind``
+and ``motor_efficiency`` / ``motor`` + ``efficiency``.
+
+A scenario whose true mass (airframe plus payload, at start or after a mass event) is more than the
+motors can lift (``4 b w_max^2 / g``) is refused, naming the key and both numbers.
 """
 from __future__ import annotations
 
@@ -19,8 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fc.airframe import ConfigError, Vehicle, vehicle_from_table
+from fc.airframe import G
 from sim_bridge.dynamics import DEFAULT_DRAG
 from sim_bridge.sensors import NoiseConfig, SensorRates
+from sim_bridge.turbulence import DEFAULT_LENGTHS
 
 Vec3 = tuple[float, float, float]
 RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 2000.0
@@ -58,6 +65,8 @@ class Home:
 class Environment:
     drag: float = DEFAULT_DRAG  # N/(m/s), linear drag on the air-relative velocity
     wind_ned: Vec3 = (0.0, 0.0, 0.0)  # m/s, steady wind from t = 0
+    turbulence: Vec3 = (0.0, 0.0, 0.0)  # m/s, Dryden standard deviations along / across the wind, down
+    turbulence_length: Vec3 = DEFAULT_LENGTHS  # m, Dryden length scales L_u, L_v, L_w
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +91,7 @@ class FcConfig:
 
     mass_guess: float | None = None  # kg, the controller's initial mass estimate (None: its default)
     controller: str = "asmc"  # a name of fc.control.CONTROLLERS: "asmc", "pid", "px4_hte", ...
+    airframe: Vehicle | None = None  # what the fc believes (None: Table I with the true geometry)
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,6 +99,7 @@ class Scenario:
     seed: int = 1
     rate_hz: float = 500.0  # physics step and HIL_SENSOR rate
     vehicle: Vehicle = field(default_factory=Vehicle)  # the true plant
+    cg: Vec3 = (0.0, 0.0, 0.0)  # m, body FRD: centre of gravity relative to the rotors' centre
     payload_mass: float = 0.0  # kg, carried while the gripper holds
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     events: tuple[Event, ...] = ()  # sorted by t (stable)
@@ -124,6 +135,14 @@ def _vec(val, path: str, n: int = 3, lo: float | None = None, hi: float | None =
     if not isinstance(val, list) or len(val) != n:
         raise ConfigError(f"{path}: expected a list of {n} numbers, got {val!r}")
     return tuple(_num(v, f"{path}[{i}]", lo, hi) for i, v in enumerate(val))
+
+
+def _vec3_or_num(val, path: str, lo: float, hi: float) -> Vec3:
+    """A number (the same on all three axes) or a list of three, each in [lo, hi]."""
+    if isinstance(val, list):
+        return _vec(val, path, 3, lo, hi)
+    x = _num(val, path, lo, hi)
+    return (x, x, x)
 
 
 def _table(val, path: str, known: set[str]) -> dict:
@@ -246,6 +265,9 @@ def _parse(data: dict, source: str) -> Scenario:
         elif k == "duration":
             kw["duration_s"] = _num(v, "duration", lo=0.0, lo_open=True)
         elif k == "vehicle":
+            if isinstance(v, dict) and "cg" in v:
+                v = dict(v)
+                kw["cg"] = _vec(v.pop("cg"), "vehicle.cg", lo=-0.1, hi=0.1)
             kw["vehicle"] = vehicle_from_table(v, where="vehicle")
         elif k == "payload":
             _table(v, "payload", {"mass"})
@@ -264,27 +286,63 @@ def _parse(data: dict, source: str) -> Scenario:
                 lon_deg=_num(v["lon"], "home.lon", -180.0, 180.0) if "lon" in v else d.lon_deg,
                 alt_m=_num(v["alt"], "home.alt", -500.0, 9000.0) if "alt" in v else d.alt_m)
         elif k == "environment":
-            _table(v, "environment", {"drag", "wind"})
+            _table(v, "environment", {"drag", "wind", "turbulence", "turbulence_length"})
             kw["environment"] = Environment(
                 drag=_num(v["drag"], "environment.drag", lo=0.0) if "drag" in v else DEFAULT_DRAG,
-                wind_ned=_vec(v["wind"], "environment.wind") if "wind" in v else (0.0, 0.0, 0.0))
+                wind_ned=_vec(v["wind"], "environment.wind") if "wind" in v else (0.0, 0.0, 0.0),
+                turbulence=_vec3_or_num(v["turbulence"], "environment.turbulence", 0.0, 20.0)
+                if "turbulence" in v else (0.0, 0.0, 0.0),
+                turbulence_length=_vec3_or_num(v["turbulence_length"], "environment.turbulence_length",
+                                               0.1, 1e4) if "turbulence_length" in v else DEFAULT_LENGTHS)
         elif k == "sensors":
-            _table(v, "sensors", {"mag_hz", "baro_hz", "gps_hz"})
+            _table(v, "sensors", {"mag_hz", "baro_hz", "gps_hz", "imu_latency_ms", "gps_latency_ms"})
             d = SensorRates()
-            kw["sensors"] = SensorRates(**{
-                f: _num(v[key], f"sensors.{key}", 0.0, RATE_MAX_HZ, lo_open=True) if key in v else getattr(d, f)
-                for key, f in (("mag_hz", "mag_hz"), ("baro_hz", "baro_hz"), ("gps_hz", "gps_hz"))})
+            rates = {f: _num(v[key], f"sensors.{key}", 0.0, RATE_MAX_HZ, lo_open=True) if key in v else getattr(d, f)
+                     for key, f in (("mag_hz", "mag_hz"), ("baro_hz", "baro_hz"), ("gps_hz", "gps_hz"))}
+            for key in ("imu_latency_ms", "gps_latency_ms"):
+                if key in v:
+                    rates[key] = _num(v[key], f"sensors.{key}", 0.0, 1000.0)
+            kw["sensors"] = SensorRates(**rates)
         elif k == "setpoint":
             kw["setpoints"] = _setpoints(v)
         elif k == "fc":
-            _table(v, "fc", {"mass_guess", "controller"})
+            _table(v, "fc", {"mass_guess", "controller", "airframe"})
             mg = _num(v["mass_guess"], "fc.mass_guess", lo=0.0, lo_open=True) if "mass_guess" in v else None
             ctl = v.get("controller", "asmc")
             from fc.control import CONTROLLERS
             if ctl not in CONTROLLERS:
                 raise ConfigError(f"fc.controller: unknown value {ctl!r} (use one of: {', '.join(CONTROLLERS)})")
-            kw["fc"] = FcConfig(mass_guess=mg, controller=ctl)
+            af = None
+            if "airframe" in v:  # what the fc believes; the geometry defaults to the true one (below)
+                af = v["airframe"]
+                if not isinstance(af, dict):
+                    raise ConfigError("fc.airframe: must be a table")
+            kw["fc"] = FcConfig(mass_guess=mg, controller=ctl, airframe=af)
+    fc_cfg = kw.get("fc")
+    if fc_cfg is not None and isinstance(fc_cfg.airframe, dict):
+        geo = kw.get("vehicle", Vehicle()).geometry
+        kw["fc"] = FcConfig(mass_guess=fc_cfg.mass_guess, controller=fc_cfg.controller,
+                            airframe=vehicle_from_table(fc_cfg.airframe, where="fc.airframe",
+                                                        base=Vehicle(geometry=geo)))
+    _check_lift(kw)
     return Scenario(**kw)
+
+
+def _check_lift(kw: dict) -> None:
+    """Refuse a true mass the motors cannot lift (all four at w_max), naming the key."""
+    veh = kw.get("vehicle", Vehicle())
+    lift = veh.thrust_max / G  # kg
+    pay = kw.get("payload_mass", 0.0)
+    cases = [("vehicle.mass" if "vehicle" in kw else "vehicle.mass (default)", veh.mass)]
+    for i, e in enumerate(kw.get("events", ())):
+        if e.mass is not None:
+            cases.append((f"event[{i}].mass (t = {e.t:g} s)", e.mass))
+    for key, m in cases:
+        if m + pay > lift:
+            with_pay = f" + payload.mass {pay:g} kg" if pay > 0.0 else ""
+            raise ConfigError(
+                f"{key}: {m:g} kg{with_pay} is more than the motors can lift: 4 b w_max^2 / g = "
+                f"4 x {veh.b:g} x {veh.w_max:g}^2 / {G:g} = {lift:.3f} kg")
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -22,6 +22,7 @@ time (:class:`SensorRates`). ``fields_updated`` sets whole groups only (``fc.mes
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,6 +81,8 @@ class SensorRates:
     mag_hz: float = 100.0
     baro_hz: float = 50.0
     gps_hz: float = 10.0
+    imu_latency_ms: float = 0.0  # accel and gyro report the vehicle as it was this long ago
+    gps_latency_ms: float = 0.0  # a fix reports the position and velocity of this long ago
 
 
 class _Clock:
@@ -120,6 +123,11 @@ class SensorSuite:
         self._mag_clock = _Clock(self.rates.mag_hz)
         self._baro_clock = _Clock(self.rates.baro_hz)
         self._gps_clock = _Clock(self.rates.gps_hz)
+        # latency (simulated time): a history of IMU readings / plant positions, read back delayed
+        self._imu_lat_us = self.rates.imu_latency_ms * 1000.0
+        self._gps_lat_us = self.rates.gps_latency_ms * 1000.0
+        self._imu_hist: deque = deque()
+        self._pos_hist: deque = deque()
         self._deg_per_m_lat = math.degrees(1.0 / EARTH_RADIUS_M)
         self._deg_per_m_lon = math.degrees(1.0 / (EARTH_RADIUS_M * math.cos(math.radians(self.home_lat))))
 
@@ -164,6 +172,11 @@ class SensorSuite:
         gx = gr if gx > gr else (-gr if gx < -gr else gx)
         gy = gr if gy > gr else (-gr if gy < -gr else gy)
         gz = gr if gz > gr else (-gr if gz < -gr else gz)
+        if self._imu_lat_us > 0.0:  # report the reading of imu_latency_ms ago
+            fx, fy, fz, gx, gy, gz = self._delayed(self._imu_hist, time_us, self._imu_lat_us,
+                                                   (fx, fy, fz, gx, gy, gz))
+        if self._gps_lat_us > 0.0:
+            self._pos_hist.append((time_us, (plant.x, plant.y, plant.z, plant.vx, plant.vy, plant.vz)))
         out.time_us = time_us
         out.ax, out.ay, out.az = fx, fy, fz
         out.gx, out.gy, out.gz = gx, gy, gz
@@ -196,6 +209,17 @@ class SensorSuite:
         out.fields_updated = fields
         return out
 
+    @staticmethod
+    def _delayed(hist: deque, time_us: int, lat_us: float, now: tuple, push: bool = True) -> tuple:
+        """The newest entry of ``hist`` at least ``lat_us`` old (the oldest one before that much
+        history exists); ``push`` appends ``now`` first. Older entries are dropped."""
+        if push:
+            hist.append((time_us, now))
+        t_want = time_us - lat_us + 0.5
+        while len(hist) > 1 and hist[1][0] <= t_want:
+            hist.popleft()
+        return hist[0][1] if hist else now
+
     def gps(self, plant, time_us: int) -> GpsSample | None:
         """A HIL_GPS fix when one is due at time_us (10 Hz by default), else None."""
         if not self._gps_clock.due(time_us):
@@ -203,6 +227,9 @@ class SensorSuite:
         n = self.noise
         x, y, z = plant.x, plant.y, plant.z
         vn, ve, vd = plant.vx, plant.vy, plant.vz
+        if self._gps_lat_us > 0.0:  # the position and velocity of gps_latency_ms ago
+            x, y, z, vn, ve, vd = self._delayed(self._pos_hist, time_us, self._gps_lat_us,
+                                                (x, y, z, vn, ve, vd), push=False)
         if n.gps_pos > 0.0:
             i = self._normals(3)
             b = self._buf

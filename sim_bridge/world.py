@@ -21,6 +21,7 @@ from fc.messages import GpsSample, SensorSample
 from sim_bridge.dynamics import Plant
 from sim_bridge.scenario import Event, Scenario
 from sim_bridge.sensors import SensorSuite
+from sim_bridge.turbulence import DrydenGusts
 
 TRUTH_HEADER = "t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,mass,w1,w2,w3,w4"
 _EPS_S = 1e-9  # event-time tolerance, s
@@ -37,8 +38,14 @@ class World:
         self.dt_s = 1.0 / self.rate_hz
         self.steps = 0
         self.time_us = 0
-        self.plant = Plant(scenario.vehicle)
+        self.plant = Plant(scenario.vehicle, scenario.cg)
         self.plant.drag_coeff = scenario.environment.drag
+        env = scenario.environment
+        self.gusts = None  # Dryden turbulence ([environment] turbulence), added to the wind every step
+        if any(sg > 0.0 for sg in env.turbulence):
+            self.gusts = DrydenGusts(env.turbulence, env.turbulence_length, env.wind_ned,
+                                     1.0 / float(scenario.rate_hz), scenario.seed)
+        self._wind_base = [0.0, 0.0, 0.0]
         h = scenario.home
         self.sensors = SensorSuite(scenario.noise, scenario.seed, h.lat_deg, h.lon_deg, h.alt_m,
                                    scenario.sensors)
@@ -104,6 +111,14 @@ class World:
         c = self._w_cmd
         # the plant clamps rotor commands to [0, w_max] and maps NaN to 0
         c[0], c[1], c[2], c[3] = u[0] * wm, u[1] * wm, u[2] * wm, u[3] * wm
+        gu = self.gusts
+        if gu is not None:
+            g = gu.step()
+            wb = self._wind_base
+            wp = self.plant.wind_ned
+            wp[0] = wb[0] + g[0]
+            wp[1] = wb[1] + g[1]
+            wp[2] = wb[2] + g[2]
         self.plant.step(self.dt_s, c)
         self.steps += 1
         self.time_us = round(self.steps * 1e6 / self.rate_hz)
@@ -157,6 +172,9 @@ class World:
                 tgt[i] += vec[i]
         self.plant.ext_force_ned[:] = f
         self.plant.wind_ned[:] = w
+        self._wind_base[:] = w
+        if self.gusts is not None:
+            self.gusts.set_mean_wind(w)
 
     def _update_mass(self) -> None:
         self.plant.mass = self.airframe_mass + (self.payload_mass if self.payload_attached else 0.0)

@@ -108,11 +108,19 @@ def test_file_errors_name_the_file(tmp_path):
         load_scenario(bad)
 
 
+TAKEOFFS = {"takeoff_1m": 1.0, "takeoff_2m5": 2.5, "takeoff_10m": 10.0}
+
+
 @pytest.mark.parametrize("path", BUNDLED, ids=lambda p: p.name)
 def test_bundled_scenarios_load(path):
     s = load_scenario(path)
-    assert isinstance(s, Scenario) and s.duration_s == 30.0
-    assert s.setpoints[0].t == 1.0 and s.setpoints[0].z == -1.0
+    if path.stem in TAKEOFFS:  # take-off to 1, 2.5, 10 m with noise_low's sensors
+        assert isinstance(s, Scenario) and s.duration_s == 20.0
+        assert s.setpoints[0].t == 1.0 and s.setpoints[0].z == -TAKEOFFS[path.stem]
+        assert s.noise == load_scenario(SCENARIOS / "noise_low.toml").noise
+    else:
+        assert isinstance(s, Scenario) and s.duration_s == 30.0
+        assert s.setpoints[0].t == 1.0 and s.setpoints[0].z == -1.0
     World(s)
 
 
@@ -126,6 +134,104 @@ def test_bundled_set_is_complete():
     for name in ("mass_change", "noise_low", "noise_high"):
         evs = load_scenario(SCENARIOS / f"{name}.toml").events
         assert [(e.t, e.mass) for e in evs] == [(10.0, 0.686), (20.0, 0.486)]
+
+
+def test_bundled_harder_scenarios():
+    """The issue's harder scenarios carry what their names say."""
+    ws = load_scenario(SCENARIOS / "wind_steady.toml")
+    assert [(e.t, e.wind_ned, e.duration) for e in ws.events] == [(8.0, (4.0, 0.0, 0.0), None)]
+    g = load_scenario(SCENARIOS / "gusts.toml")
+    assert g.environment.turbulence == (1.0, 1.0, 0.5) and g.environment.wind_ned == (3.0, 0.0, 0.0)
+    mw = load_scenario(SCENARIOS / "motor_weak.toml")
+    assert [(e.t, e.motor, e.efficiency) for e in mw.events] == [(10.0, 1, 0.7)]
+    cg = load_scenario(SCENARIOS / "cg_offset.toml")
+    assert 0.01 <= math.hypot(cg.cg[0], cg.cg[1]) <= 0.02
+    mm = load_scenario(SCENARIOS / "model_mismatch.toml")
+    v = Vehicle()
+    for k, f in (("Ixx", 1.2), ("Iyy", 1.2), ("Izz", 1.2), ("b", 0.8), ("d", 1.2)):
+        assert getattr(mm.fc.airframe, k) == pytest.approx(f * getattr(v, k))
+    assert mm.vehicle == v
+    sd = load_scenario(SCENARIOS / "sensor_delay.toml")
+    assert (sd.sensors.imu_latency_ms, sd.sensors.gps_latency_ms) == (4.0, 200.0)
+
+
+def test_new_keys_parse_and_refuse_bad_values():
+    s = parse_scenario({"vehicle": {"cg": [0.01, -0.02, 0.0], "mass": 0.5},
+                        "environment": {"turbulence": 0.7, "turbulence_length": [20, 20, 3]},
+                        "sensors": {"imu_latency_ms": 2, "gps_latency_ms": 110},
+                        "fc": {"airframe": {"Ixx": 4e-3}}})
+    assert s.cg == (0.01, -0.02, 0.0) and s.vehicle.mass == 0.5
+    assert s.environment.turbulence == (0.7, 0.7, 0.7) and s.environment.turbulence_length == (20, 20, 3)
+    assert s.sensors.imu_latency_ms == 2 and s.sensors.gps_latency_ms == 110
+    assert s.fc.airframe == Vehicle(Ixx=4e-3)
+    assert parse_scenario({"vehicle": {"geometry": "x"}, "fc": {"airframe": {}}}).fc.airframe.geometry == "x"
+    for doc, key in (({"vehicle": {"cg": [0.5, 0, 0]}}, r"vehicle.cg\[0\]: must be <= 0.1"),
+                     ({"vehicle": {"cg": 0.01}}, "vehicle.cg"),
+                     ({"environment": {"turbulence": -1}}, "environment.turbulence"),
+                     ({"environment": {"turbulence_length": [1, 0, 1]}}, r"environment.turbulence_length\[1\]"),
+                     ({"sensors": {"gps_latency_ms": -5}}, "sensors.gps_latency_ms"),
+                     ({"sensors": {"imu_lag": 1}}, "sensors.imu_lag: unknown key"),
+                     ({"fc": {"airframe": {"Ixz": 1}}}, "fc.airframe.Ixz: unknown key"),
+                     ({"fc": {"airframe": 3}}, "fc.airframe: must be a table")):
+        with pytest.raises(ConfigError, match=key):
+            parse_scenario(doc)
+
+
+def test_mass_the_motors_cannot_lift_is_refused_with_the_numbers():
+    lift = Vehicle().thrust_max / G  # 0.974 kg
+    with pytest.raises(ConfigError, match=r"vehicle.mass: 1.2 kg is more than the motors can lift: "
+                                          rf"4 b w_max\^2 / g = 4 x 2.98e-05 x 283\^2 / {G:g} = {lift:.3f} kg"):
+        parse_scenario({"vehicle": {"mass": 1.2}})
+    with pytest.raises(ConfigError, match=r"event\[1\].mass \(t = 20 s\): 0.9 kg \+ payload.mass 0.1 kg"):
+        parse_scenario({"payload": {"mass": 0.1}, "event": [{"t": 10, "mass": 0.5}, {"t": 20, "mass": 0.9}]})
+    parse_scenario({"vehicle": {"mass": lift - 1e-3}})  # just liftable: accepted
+
+
+def test_cg_offset_makes_a_steady_torque():
+    from sim_bridge.dynamics import Plant
+    pl = Plant(Vehicle(), cg=(0.0, 0.01, 0.0))
+    pl.z = -1.0
+    pl.on_ground = False
+    w = Vehicle().w_hover
+    pl.w = [w] * 4
+    pl.step(0.002, [w] * 4)
+    # equal thrusts, CG 1 cm right of the rotors' centre: a roll torque W * 0.01 m (left side up)
+    assert pl.p * Vehicle().Ixx / 0.002 == pytest.approx(0.486 * G * 0.01, rel=0.02)
+
+
+def test_sensor_latency_reports_the_past():
+    from sim_bridge.sensors import SensorRates
+    base = parse_scenario({"vehicle": {"mass": 0.486}})
+    lag = parse_scenario({"sensors": {"imu_latency_ms": 4, "gps_latency_ms": 200}})
+    assert lag.sensors == SensorRates(imu_latency_ms=4.0, gps_latency_ms=200.0)
+    wa, wb = World(base), World(lag)
+    u = [0.9] * 4  # climb: the readings change every step
+    az_a, az_b, gps_a, gps_b = [], [], [], []
+    for _ in range(400):
+        az_a.append(wa.step(u).az)
+        az_b.append(wb.step(u).az)
+        ga, gb = wa.gps_due(), wb.gps_due()
+        if ga is not None:
+            gps_a.append(ga.alt_m)
+            gps_b.append(gb.alt_m)
+    assert az_b[10:] == az_a[8:-2]  # 4 ms = 2 steps at 500 Hz
+    assert gps_b[2:] == pytest.approx(gps_a[:-2], abs=1e-9)  # 200 ms = 2 fixes at 10 Hz
+
+
+def test_dryden_gusts_have_their_intensity_and_are_seeded():
+    sc = parse_scenario({"seed": 3, "environment": {"wind": [3.0, 0.0, 0.0], "turbulence": [1.0, 0.8, 0.5]}})
+    w = World(sc)
+    g = w.gusts
+    xs = [tuple(g.step()) for _ in range(100_000)]
+    import numpy as np
+    a = np.asarray(xs)
+    assert a.std(axis=0) == pytest.approx([1.0, 0.8, 0.5], rel=0.15)
+    w2 = World(sc)
+    assert tuple(w2.gusts.step()) == xs[0]  # same seed, same gusts
+    # the wind the plant sees carries them; without turbulence there is no generator
+    w2.step([0.0] * 4)
+    assert w2.plant.wind_ned != [3.0, 0.0, 0.0]
+    assert World(parse_scenario({})).gusts is None
 
 
 def test_setpoints_carry_missing_axes():

@@ -59,14 +59,17 @@ class AsmcController(Tunable):
     def _publish(self) -> None:
         """Copy the surfaces and set-points the flight log reads every step into plain attributes
         (s_z m/s, s_roll / s_pitch / s_yaw rad/s, roll_d / pitch_d / yaw_d rad): an attribute
-        read costs a fraction of a property call."""
+        read costs a fraction of a property call. ``roll_d`` / ``pitch_d`` are the attitude
+        set-point the attitude loop receives (the position loop's output, ``roll_c`` / ``pitch_c``)
+        before its set-point filter, as the PID's are: one definition for every controller (the
+        bench's att_rmse). The filtered ones, which the SMC tracks, are ``att.roll_d`` / ``att.pitch_d``."""
         alt, att = self.alt, self.att
         self.s_z = alt.s
         self.s_roll = att.s_roll
         self.s_pitch = att.s_pitch
         self.s_yaw = att.s_yaw
-        self.roll_d = att.roll_d
-        self.pitch_d = att.pitch_d
+        self.roll_d = self.roll_c
+        self.pitch_d = self.pitch_c
         self.yaw_d = att.yaw_d
 
     def _derive(self) -> None:
