@@ -179,8 +179,10 @@ class Navigator:
         elif b == TAKEOFF:
             v = self.store.get("MPC_TKO_SPEED")
             if self._zr > self._z:  # still climbing (NED: target is more negative)
-                self._zr = max(self._z, self._zr - v * dt, est.z - CLIMB_LEAD_M)
-                sp.vz = -v if self._zr > self._z else NAN
+                # a monotone position ramp at MPC_TKO_SPEED, without a velocity feed-forward: the
+                # reference generator's carrot never passes it and its jerk-limited filter then
+                # never overshoots (docs/CONTROL.md); a feed-forward would be cut when the ramp stops
+                self._zr = max(self._z, min(self._zr, max(self._zr - v * dt, est.z - CLIMB_LEAD_M)))
             sp.x, sp.y, sp.z, sp.yaw = self._x, self._y, self._zr, self._yaw
             self.reached = self._zr <= self._z and abs(est.z - self._z) < self.store.get("NAV_MC_ALT_RAD")
         elif b == LAND:

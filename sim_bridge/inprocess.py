@@ -3,7 +3,9 @@ stepped at the scenario rate with no I/O. Used by tests, the benchmark and the f
 
 The flight is scripted by the scenario: the vehicle is armed once the estimator has converged,
 idles on the ground until the first ``[[setpoint]]``, then flies the setpoints (position steps in
-NED; the fc's reference generator smooths them), as the SITL demo does through offboard mode.
+NED; the fc's reference generator smooths them), as the SITL demo does through offboard mode. A
+first setpoint with ``takeoff = true`` is flown by the navigator's TAKEOFF behaviour instead (the
+MPC_TKO_SPEED climb of NAV_TAKEOFF), until the next setpoint.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from fc.core import FlightCore
 from fc.failsafe import Failsafes
 from fc.flightlog import TraceRecorder
 from fc.messages import Setpoint
+from fc.navigator import Navigator
 from fc.params import ParamStore, default_store
 from sim_bridge.scenario import Scenario
 from sim_bridge.world import World
@@ -80,6 +83,7 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
     truth_rows: list = []
     armed = False
     failsafes: list = []
+    nav = None  # the navigator, while a take-off setpoint is being flown
     sample = world.first_sample()
     t0 = time.perf_counter()
     for _ in range(n_steps):
@@ -93,7 +97,13 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
         while next_sp < len(sps) and sps[next_sp].t <= t_s:
             s = sps[next_sp]
             sp = Setpoint(x=s.x, y=s.y, z=s.z, yaw=s.yaw_rad)
+            nav = None
+            if s.takeoff:  # as NAV_TAKEOFF: the navigator's TAKEOFF climb (MPC_TKO_SPEED ramp)
+                nav = Navigator(store)
+                nav.takeoff(est, s.z, s.yaw_rad)
             next_sp += 1
+        if nav is not None:
+            sp = nav.update(core.dt, est)
         cmd = core.control(sp, armed)
         if record and core.flying:  # (frozen-IMU detection off: a noise-free hover repeats samples)
             fsn = fs.imu_step(sample, core.dt, clearly_airborne=False) or fs.estimator_step(core, est, core.dt)

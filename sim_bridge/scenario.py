@@ -78,6 +78,7 @@ class ScenarioSetpoint:
     y: float
     z: float
     yaw_deg: float | None = None
+    takeoff: bool = False  # flown as the navigator's TAKEOFF (MPC_TKO_SPEED ramp), as NAV_TAKEOFF is
 
     @property
     def yaw_rad(self) -> float:
@@ -219,7 +220,7 @@ def _setpoints(val) -> tuple[ScenarioSetpoint, ...]:
     x = y = z = 0.0
     for i, tab in enumerate(_array_of_tables(val, "setpoint")):
         path = f"setpoint[{i}]"
-        _table(tab, path, {"t", "x", "y", "z", "yaw_deg"})
+        _table(tab, path, {"t", "x", "y", "z", "yaw_deg", "takeoff"})
         if "t" not in tab:
             raise ConfigError(f"{path}.t: missing (every setpoint needs its time t, s)")
         t = _num(tab["t"], f"{path}.t", lo=0.0)
@@ -230,7 +231,12 @@ def _setpoints(val) -> tuple[ScenarioSetpoint, ...]:
         y = _num(tab["y"], f"{path}.y") if "y" in tab else y
         z = _num(tab["z"], f"{path}.z", hi=0.0) if "z" in tab else z
         yaw = _num(tab["yaw_deg"], f"{path}.yaw_deg") if "yaw_deg" in tab else None
-        out.append(ScenarioSetpoint(t, x, y, z, yaw))
+        to = tab.get("takeoff", False)
+        if not isinstance(to, bool):
+            raise ConfigError(f"{path}.takeoff: expected true or false, got {to!r}")
+        if to and i != 0:
+            raise ConfigError(f"{path}.takeoff: only the first setpoint can be a take-off")
+        out.append(ScenarioSetpoint(t, x, y, z, yaw, to))
     return tuple(out)
 
 

@@ -325,9 +325,9 @@ def test_data_link_loss_action(rig):
     c = rig.c
     c.clock = lambda: rig.t * 1e-6  # the link is judged on the wall clock; here it follows sim time
     rig.store.set("NAV_DLL_ACT", 3)  # LAND
-    rig.store.set("COM_DL_LOSS_T", 2.0)
     c.gcs_heartbeat(rig.t)
     _fly(rig)
+    rig.store.set("COM_DL_LOSS_T", 2.0)  # (after the take-off, which may itself last 2 s)
     c.gcs_heartbeat(rig.t)
     rig.step(until=lambda: c.mode == "LAND", max_s=5)
     assert "Data link lost: LAND" in rig.texts()

@@ -115,7 +115,7 @@ TAKEOFFS = {"takeoff_1m": 1.0, "takeoff_2m5": 2.5, "takeoff_10m": 10.0}
 def test_bundled_scenarios_load(path):
     s = load_scenario(path)
     if path.stem in TAKEOFFS:  # take-off to 1, 2.5, 10 m with noise_low's sensors
-        assert isinstance(s, Scenario) and s.duration_s == 20.0
+        assert isinstance(s, Scenario) and s.duration_s == 25.0
         assert s.setpoints[0].t == 1.0 and s.setpoints[0].z == -TAKEOFFS[path.stem]
         assert s.noise == load_scenario(SCENARIOS / "noise_low.toml").noise
     else:
