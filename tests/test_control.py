@@ -46,6 +46,7 @@ class Quad6:
         self.p = self.q = self.r = 0.0
         self.w = [0.0] * 4
         self.fz = 0.0  # external force, N, NED down
+        self.a_up = 0.0  # vertical acceleration of the last step, z up (what the estimator's az_up measures)
 
     def hover(self, z: float = -1.0) -> "Quad6":
         self.z = z
@@ -81,6 +82,7 @@ class Quad6:
             self.vx += ax * h
             self.vy += ay * h
             self.vz += az * h
+            self.a_up = -az
             self.x += self.vx * h
             self.y += self.vy * h
             self.z += self.vz * h
@@ -97,6 +99,7 @@ class Quad6:
         est.vx, est.vy, est.vz = self.vx + n(s_vel), self.vy + n(s_vel), self.vz + n(s_vel)
         est.roll, est.pitch, est.yaw = self.roll, self.pitch, self.yaw
         est.p, est.q, est.r = self.p, self.q, self.r
+        est.az_up = self.a_up
         return est
 
 
@@ -661,7 +664,9 @@ def test_refgen_reset_starts_at_the_current_state():
 # ------------------------------------------------------------------------------------------
 # bumpless parameter changes and controller hand-over
 def _max_thrust_step(changes, ctrl=0, t_change=3.0, gain_tau=None):
-    st = store()
+    # the mass step below only makes S != 0 for the gains to act on; the identifier's own (fast)
+    # reaction to that jump would dominate the thrust steps, so it is off: the gain slew is tested
+    st = store(ASMC_ID_EN=0.0)
     if gain_tau is not None:
         st.set("FC_GAIN_TAU", gain_tau)
     steps = []

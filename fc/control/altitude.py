@@ -41,6 +41,8 @@ The tilt compensation ``1 / (cos(phi) cos(theta))`` uses the estimated attitude 
 """
 from __future__ import annotations
 
+import math
+
 from fc.airframe import G
 from fc.params import ParamDef
 
@@ -62,7 +64,34 @@ PARAMS = [
              "first-order low-pass on the commanded U1 (0 = off): keeps observer noise off the motors"),
     ParamDef("MPC_THR_MIN", 0.12, 0.0, 0.5, "",
              "minimum collective thrust in flight, fraction of thrust_max (keeps attitude authority)"),
+    ParamDef("ASMC_ID_EN", 1.0, 0.0, 1.0, "",
+             "1: identify the mass and an additive vertical force F from the accelerometer (U1 = (m_hat w - F_hat)/cc); "
+             "0: the mass adaptation of eq. (20) alone, F_hat = 0"),
+    ParamDef("ASMC_ID_R", 0.1, 0.005, 5.0, "m/s^2",
+             "identifier: least standard deviation of the vertical acceleration measurement (more is learnt from the residuals)"),
+    ParamDef("ASMC_ID_Q_M", 1e-4, 0.0, 1.0, "1/(kg^2 s)", "identifier: random-walk rate of 1/m (how fast a mass may drift)"),
+    ParamDef("ASMC_ID_Q_F", 0.001, 0.0, 100.0, "m^2/s^5",
+             "identifier: random-walk rate of (T0 + F)/m (how fast a force or an accelerometer offset may drift)"),
+    ParamDef("ASMC_ID_GATE", 5.0, 1.0, 50.0, "SD",
+             "identifier: innovation gate; 3 samples in a row beyond it (a jump of mass or force) reset its covariance"),
+    ParamDef("ASMC_ID_P_M", 0.5, 1e-6, 10.0, "1/kg^2", "identifier: variance of 1/m after a reset (the prior on a new mass)"),
+    ParamDef("ASMC_ID_P_F", 10.0, 1e-4, 1000.0, "m^2/s^4", "identifier: variance of F/m after a reset"),
+    ParamDef("ASMC_ID_TRACK", 0.0, 0.0, 100.0, "",
+             "identifier: weight of the tracking-error gradient (the S term of eq. 20) applied through its covariance (composite adaptation)"),
+    ParamDef("ASMC_F_MAX", 5.0, 0.0, 50.0, "N", "bound of the additive vertical force estimate |F_hat|"),
+    ParamDef("ASMC_ID_X_MIN", 0.0, 0.0, 5.0, "N",
+             "identifier: the mass is identified only from thrust variations (T - T0) at least this large"),
+    ParamDef("ASMC_PAPER", 0.0, 0.0, 1.0, "",
+             "1: the paper's law as written: eq. (20)'s regressor (without -K S), no switching term, "
+             "no projection or dead-zone, no output filter, no identifier (the asmc_paper controller)"),
 ]
+ID_IN_AIR_M = 0.15  # m above home: the identifier starts once this high (the ground reaction is not flight)
+ID_REJECTS = 3  # consecutive gated samples that mean a jump (mass or force) and reset the covariance
+ID_T0_TAU_S = 2.0  # s: the identifier's centring thrust T0 is a low-pass of the thrust with this time constant
+ID_R_TAU_S = 5.0  # s: the identifier learns its measurement variance from the innovations over this time
+ID_P_D = 0.1  # 1/s^2: prior variance (and cap) of -k_d/m, the linear vertical drag per mass
+ID_Q_D = 1e-4  # 1/s^3: its random-walk rate
+ID_B2_MAX = 2.0  # 1/s: bound of |k_d/m|
 
 
 def ned_to_up(z_ned: float, vz_ned: float, az_ned: float) -> tuple[float, float, float]:
@@ -74,7 +103,9 @@ class AltitudeAsmc(Tunable):
     """Altitude ASMC. ``update(z, dz, z_d, dz_d, ddz_d, cc, dt) -> U1`` with z-up arguments.
 
     Attributes for logs: ``s`` (S_z), ``e`` (e_z), ``w`` (regressor), ``u1``, ``m_hat``,
-    ``dm_hat`` (kg/s), ``adapting`` (bool), ``u1_sat``, ``tilt_clamped``.
+    ``f_hat`` (additive vertical force estimate, N, up), ``dm_hat`` (kg/s), ``adapting`` (bool),
+    ``u1_sat``, ``tilt_clamped``, ``in_air``, ``id_resets``, ``id_eps`` (the identifier's last
+    prediction error, m/s^2).
     """
 
     _BIND = (
@@ -89,12 +120,28 @@ class AltitudeAsmc(Tunable):
         ("ASMC_S_DZ", "s_dz", 1.0, False),
         ("MPC_THR_MIN", "thr_min", 1.0, False),
         ("ASMC_U1_LPF", "u1_lpf_hz", 1.0, False),
+        ("ASMC_ID_EN", "id_en_p", 1.0, False),
+        ("ASMC_ID_R", "id_r", 1.0, False),
+        ("ASMC_ID_Q_M", "id_qm", 1.0, False),
+        ("ASMC_ID_Q_F", "id_qf", 1.0, False),
+        ("ASMC_ID_GATE", "id_gate", 1.0, False),
+        ("ASMC_ID_P_M", "id_pm", 1.0, False),
+        ("ASMC_ID_P_F", "id_pf", 1.0, False),
+        ("ASMC_ID_TRACK", "id_track", 1.0, False),
+        ("ASMC_F_MAX", "f_max", 1.0, False),
+        ("ASMC_ID_X_MIN", "id_xmin", 1.0, False),
+        ("ASMC_PAPER", "paper_p", 1.0, False),
     )
 
-    def __init__(self, thrust_max: float, store):
+    def __init__(self, thrust_max: float, store, motor_tau: float = 0.02):
         self.thrust_max = thrust_max
+        self.motor_tau = motor_tau
+        self.f_hat = 0.0
+        self.kd_hat = 0.0
+        self._dz_prev = 0.0
         self._bind_params(store)
         self.m_hat = self._project(self.m0)
+        self._id_reset_state()
         self.adapt_enabled = True
         self.thrust_limited = False  # set by the caller from the mixer (collective cut last step)
         self.s = self.e = self.de = 0.0
@@ -113,9 +160,39 @@ class AltitudeAsmc(Tunable):
         self._hi = hi
         self._inv_phi = 1.0 / self.phi
         self._u1_min = self.thr_min * self.thrust_max
-        self._u1_tau = 1.0 / (6.283185307179586 * self.u1_lpf_hz) if self.u1_lpf_hz > 0.0 else 0.0
+        self.paper = self.paper_p >= 0.5
+        # the paper as written: no output filter, no identifier (and, in update: no switching term,
+        # eq. (20)'s regressor, no projection or dead-zone)
+        self._u1_tau = (1.0 / (6.283185307179586 * self.u1_lpf_hz)
+                        if self.u1_lpf_hz > 0.0 and not self.paper else 0.0)
+        self.id_en = self.id_en_p >= 0.5 and not self.paper
+        self._r2 = self.id_r * self.id_r
+        self._gate2 = self.id_gate * self.id_gate
+        self._dt_id = -1.0  # recompute the per-step factors
         if hasattr(self, "m_hat"):
             self.m_hat = self._project(self.m_hat)
+            if not self.id_en:
+                self.f_hat = 0.0
+                self.kd_hat = 0.0
+
+    def _id_reset_state(self) -> None:
+        """The identifier's covariance back to its prior (after a reset of the estimates)."""
+        self._p11 = self.id_pm
+        self._p12 = 0.0
+        self._p13 = 0.0
+        self._p22 = self.id_pf
+        self._p23 = 0.0
+        self._p33 = ID_P_D
+        self._b2 = 0.0  # -k_d / m, 1/s
+        self.kd_hat = 0.0  # identified linear vertical drag, N/(m/s)
+        self._t_act = self.m_hat * G  # the thrust acting (U1 through the motor lag), N
+        self._n_act = math.sqrt(self._t_act / self.thrust_max)  # normalised rotor speed acting
+        self._t0 = self._t_act  # the identifier's centring thrust (a slow low-pass of T), N
+        self._n_rej = 0
+        self._r2_lp = self.id_r * self.id_r
+        self.in_air = False
+        self.id_resets = 0
+        self.id_eps = 0.0
 
     def _project(self, m: float) -> float:
         lo, hi = self.m_min, self.m_max
@@ -131,15 +208,27 @@ class AltitudeAsmc(Tunable):
         if thrust is not None and thrust - thrust == 0.0:
             cc = max(cc, COS_TILT_MIN)
             self.m_hat = self._project(thrust * cc / G)
+            self.f_hat = 0.0
+            self._id_reset_state()
         elif not keep_mass:
             self.m_hat = self._project(self.m0)
+            self.f_hat = 0.0
+            self._id_reset_state()
+        self.in_air = False  # (landed / on the ground: the identifier waits for the next climb)
         self.s = self.e = self.de = 0.0
         self.w = G
         self.dm_hat = 0.0
         self.adapting = False
-        self.u1 = self.m_hat * G / max(cc, COS_TILT_MIN)
+        cc = max(cc, COS_TILT_MIN)
+        self.u1 = (self.m_hat * G - self.f_hat) / cc
+        self._t_act = self.u1
+        self._n_act = math.sqrt(max(self.u1, 0.0) / self.thrust_max)
+        self._t0 = self._t_act
 
-    def update(self, z: float, dz: float, zd: float, dzd: float, ddzd: float, cc: float, dt: float) -> float:
+    def update(self, z: float, dz: float, zd: float, dzd: float, ddzd: float, cc: float, dt: float,
+               a_up: float = math.nan) -> float:
+        """One step (z up). ``a_up``: the measured vertical acceleration (m/s^2, up, gravity removed;
+        the estimator's ``az_up``); without it the identifier does not run."""
         self._running = True
         if self._slewing:
             self._slew(dt)
@@ -147,14 +236,21 @@ class AltitudeAsmc(Tunable):
         e = z - zd
         de = dz - dzd
         s = de + lam * e
-        x = s * self._inv_phi
-        sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-        w = ddzd - lam * de - self.K * s - self.eta * sat + G
+        paper = self.paper
+        if paper:  # eq. (17) as written: no switching term, and eq. (20)'s regressor without -K S
+            sat = 0.0
+            w_reg = ddzd - lam * de + G
+            w = w_reg - self.K * s
+        else:
+            x = s * self._inv_phi
+            sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+            w = ddzd - lam * de - self.K * s - self.eta * sat + G
+            w_reg = w
         tilt_clamped = cc < COS_TILT_MIN
         if tilt_clamped:
             cc = COS_TILT_MIN
         m_hat = self.m_hat
-        u1 = m_hat * w / cc
+        u1 = (m_hat * w - self.f_hat + self.kd_hat * dzd) / cc
         u1_sat = False
         if u1 < self._u1_min:
             u1 = self._u1_min
@@ -162,17 +258,44 @@ class AltitudeAsmc(Tunable):
         elif u1 > self.thrust_max:
             u1 = self.thrust_max
             u1_sat = True
-        # adaptation (20)*, with dead-zone, anti-windup and projection
-        if (self.adapt_enabled and not u1_sat and not tilt_clamped and not self.thrust_limited
-                and (s > self.s_dz or s < -self.s_dz)):
-            dm = -self.gamma * s * w
+        free = (self.adapt_enabled and not u1_sat and not tilt_clamped and not self.thrust_limited)
+        if self.id_en and a_up - a_up == 0.0:
+            # ---- identifier: the thrust acting now is the last output through the motor lag
+            if dt != self._dt_id:
+                self._dt_id = dt
+                self._k_lag = 1.0 - math.exp(-dt / self.motor_tau) if self.motor_tau > 0.0 else 1.0
+                self._q1 = self.id_qm * dt
+                self._q2 = self.id_qf * dt
+                self._q3 = ID_Q_D * dt
+                self._k_t0 = dt / (ID_T0_TAU_S + dt)
+                self._k_r = dt / (ID_R_TAU_S + dt)
+            # (the rotor speed lags: the normalised speed n = sqrt(T / thrust_max) follows its
+            # command with the motor time constant, and the thrust is thrust_max n^2)
+            u_prev = self.u1
+            n_cmd = math.sqrt(u_prev / self.thrust_max) if u_prev > 0.0 else 0.0
+            n = self._n_act = self._n_act + (n_cmd - self._n_act) * self._k_lag
+            ta = self._t_act = self.thrust_max * n * n
+            if not self.adapt_enabled:
+                self.in_air = False
+            elif z > ID_IN_AIR_M:
+                self.in_air = True
+            if free and self.in_air:
+                self._identify(ta * cc, a_up + G, self._dz_prev, s, w, dt)
+                self.adapting = True
+            else:
+                self.dm_hat = 0.0
+                self.adapting = False
+        elif (free and (paper or s > self.s_dz or s < -self.s_dz)):
+            # adaptation (20)*, with dead-zone and projection (the paper: neither)
+            dm = -self.gamma * s * w_reg
             m_new = m_hat + dm * dt
-            lo = self._lo
-            hi = self._hi
-            if m_new < lo:
-                m_new = lo
-            elif m_new > hi:
-                m_new = hi
+            if not paper:
+                lo = self._lo
+                hi = self._hi
+                if m_new < lo:
+                    m_new = lo
+                elif m_new > hi:
+                    m_new = hi
             self.dm_hat = (m_new - m_hat) / dt
             self.m_hat = m_new
             self.adapting = True
@@ -183,6 +306,7 @@ class AltitudeAsmc(Tunable):
         self.e = e
         self.de = de
         self.w = w
+        self._dz_prev = dz
         tau = self._u1_tau
         if tau > 0.0:  # output filter: the law above (and its adaptation) is unchanged
             u1 = self.u1 + (u1 - self.u1) * (dt / (dt + tau))
@@ -190,3 +314,112 @@ class AltitudeAsmc(Tunable):
         self.u1_sat = u1_sat
         self.tilt_clamped = tilt_clamped
         return u1
+
+    def _identify(self, thrust_v: float, f_up: float, v_up: float, s: float, w: float, dt: float) -> None:
+        """One recursive least-squares (Kalman) step on the vertical dynamics
+        ``a + g = (T + F - k_d v) / m`` (``f_up`` = a + g measured, ``thrust_v`` = T, cos(phi)
+        cos(theta) x the thrust acting, ``v_up`` the vertical speed), in the coordinates
+        ``beta = (1/m, (T0 + F)/m, -k_d/m)`` with the centred regressor ``(T - T0, 1, v)``, T0 a 2 s
+        low-pass of T. The regressor's first component is the fc's own command, free of sensor
+        noise (the accelerometer's noise is in the output only, so the estimate is unbiased);
+        centring it makes a hover offset (a force, an accelerometer bias) move the intercept only,
+        and 1/m moves only when the thrust varies; the linear drag is identified too because slow
+        thrust variations come with vertical speed. Covariance reset to its prior when ID_REJECTS
+        samples in a row fail the innovation gate (a jump of mass or force: the estimate then
+        re-fits on the new data alone); between jumps the parameters are random walks
+        (ASMC_ID_Q_M, ASMC_ID_Q_F, ID_Q_D), the covariance capped at its prior. Then, optionally,
+        the composite tracking term ``-ASMC_ID_TRACK P J^T (w, -1, 0) S`` (eq. 20's gradient)."""
+        m_hat = self.m_hat
+        t0 = self._t0
+        b1 = 1.0 / m_hat
+        c = (t0 + self.f_hat) * b1
+        b2 = self._b2
+        p11 = self._p11; p12 = self._p12; p13 = self._p13  # noqa: E702
+        p22 = self._p22; p23 = self._p23; p33 = self._p33  # noqa: E702
+        x = thrust_v - t0
+        v = v_up
+        eps = b1 * x + c + b2 * v - f_up
+        if -self.id_xmin < x < self.id_xmin:
+            # not excited: 1/m is not informed by these samples (whatever small thrust variations the
+            # noise makes here correlate with unmodelled terms), only the intercept and drag are
+            x = 0.0
+        q1 = p11 * x + p12 + p13 * v
+        q2 = p12 * x + p22 + p23 * v
+        q3 = p13 * x + p23 + p33 * v
+        pp = x * q1 + q2 + v * q3
+        r2 = self._r2_lp - pp  # the measurement variance, learnt from the innovations
+        if r2 < self._r2:
+            r2 = self._r2
+        se = r2 + pp
+        update = True
+        e2 = eps * eps
+        if e2 > self._gate2 * se:
+            self._n_rej += 1
+            if self._n_rej < ID_REJECTS:
+                update = False
+            else:  # a jump: forget everything the data said about mass and force, and centre
+                # the regressor on the thrust of now (the new data start at x = 0: the first
+                # samples of the new situation move the intercept, later thrust changes 1/m)
+                c += b1 * x
+                t0 = thrust_v
+                x = 0.0
+                p11 = self.id_pm; p12 = 0.0; p13 = 0.0; p22 = self.id_pf; p23 = 0.0  # noqa: E702
+                q1 = 0.0
+                q2 = p22
+                q3 = p33 * v
+                se = r2 + q2 + v * q3
+                self.id_resets += 1
+        if update:
+            self._n_rej = 0
+            self._r2_lp += (e2 - self._r2_lp) * self._k_r
+            k1 = q1 / se
+            k2 = q2 / se
+            k3 = q3 / se
+            b1 -= k1 * eps
+            c -= k2 * eps
+            b2 -= k3 * eps
+            # Kalman update, then the random walks of the parameters
+            p11 = p11 - k1 * q1 + self._q1
+            p12 = p12 - k1 * q2
+            p13 = p13 - k1 * q3
+            p22 = p22 - k2 * q2 + self._q2
+            p23 = p23 - k2 * q3
+            p33 = p33 - k3 * q3 + self._q3
+            if p11 > self.id_pm:  # caps at the prior (no blow-up without excitation)
+                f = math.sqrt(self.id_pm / p11)
+                p11 = self.id_pm; p12 *= f; p13 *= f  # noqa: E702
+            if p22 > self.id_pf:
+                f = math.sqrt(self.id_pf / p22)
+                p22 = self.id_pf; p12 *= f; p23 *= f  # noqa: E702
+            if p33 > ID_P_D:
+                f = math.sqrt(ID_P_D / p33)
+                p33 = ID_P_D; p13 *= f; p23 *= f  # noqa: E702
+            kt = self.id_track
+            if kt > 0.0 and (s > self.s_dz or s < -self.s_dz) and b1 > 0.0:
+                # J^T (w, -1, 0), J = d(m, F, k_d)/d(beta): dm/db1 = -m^2, dF/db1 = -(T0 + F) m, dF/dc = m
+                mm = 1.0 / b1
+                g1 = -mm * mm * w + c * mm * mm
+                g2 = -mm
+                b1 -= kt * (p11 * g1 + p12 * g2) * s * dt
+                c -= kt * (p12 * g1 + p22 * g2) * s * dt
+                b2 -= kt * (p13 * g1 + p23 * g2) * s * dt
+        m_new = 1.0 / b1 if b1 > 1e-9 else self._hi
+        m_new = self._lo if m_new < self._lo else (self._hi if m_new > self._hi else m_new)
+        f_new = c * m_new - t0
+        fm = self.f_max
+        f_new = fm if f_new > fm else (-fm if f_new < -fm else f_new)
+        b2 = ID_B2_MAX if b2 > ID_B2_MAX else (-ID_B2_MAX if b2 < -ID_B2_MAX else b2)
+        # move T0 toward T: re-base the intercept and its covariance (beta' = A beta, P' = A P A^T)
+        d0 = (thrust_v - t0) * self._k_t0
+        self._t0 = t0 + d0
+        p22 += 2.0 * d0 * p12 + d0 * d0 * p11
+        p12 += d0 * p11
+        p23 += d0 * p13
+        self._p11 = p11; self._p12 = p12; self._p13 = p13  # noqa: E702
+        self._p22 = p22; self._p23 = p23; self._p33 = p33  # noqa: E702
+        self._b2 = b2
+        self.f_hat = f_new
+        self.kd_hat = -b2 * m_new
+        self.dm_hat = (m_new - m_hat) / dt
+        self.m_hat = m_new
+        self.id_eps = eps

@@ -45,7 +45,7 @@ class AsmcController(Tunable):
 
     def __init__(self, vehicle: Vehicle, store):
         self.vehicle = vehicle
-        self.alt = AltitudeAsmc(vehicle.thrust_max, store)
+        self.alt = AltitudeAsmc(vehicle.thrust_max, store, vehicle.motor_tau)
         self.att = AttitudeSmc(vehicle, store)
         self._bind_params(store)
         self.wrench = Wrench(thrust=self.alt.m_hat * G)
@@ -102,6 +102,7 @@ class AsmcController(Tunable):
         self.alt.m_hat = self.alt._project(float(m))
 
     e_z = property(lambda self: self.alt.e)
+    f_hat = property(lambda self: self.alt.f_hat)
     w_reg = property(lambda self: self.alt.w)
     u1 = property(lambda self: self.alt.u1)
     dm_hat = property(lambda self: self.alt.dm_hat)
@@ -147,7 +148,7 @@ class AsmcController(Tunable):
         # 1. altitude (z up inside AltitudeAsmc: z_up = -z_ned)
         cc = _cos(roll) * _cos(pitch)
         alt = self.alt
-        u1 = alt.update(-z, -vz, -ref.z, -ref.vz, -ref.az, cc, dt)
+        u1 = alt.update(-z, -vz, -ref.z, -ref.vz, -ref.az, cc, dt, est.az_up)
         # 2. horizontal loop (NED)
         kp = self.kp_xy
         vsx = ref.vx + kp * (ref.x - x)
