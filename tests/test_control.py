@@ -485,6 +485,7 @@ def test_position_loop_signs_and_tilt_limit():
     ref = Reference(x=0.5, z=-1.0)  # target ahead (north): nose down
     c.update(est, ref, 0.002)
     assert c.pitch_c < 0.0 and abs(c.roll_c) < 1e-12
+    c.reset(est)  # (the horizontal integral remembers the first case)
     ref = Reference(y=0.5, z=-1.0)  # target right (east): roll right
     c.update(est, ref, 0.002)
     assert c.roll_c > 0.0 and abs(c.pitch_c) < 1e-12

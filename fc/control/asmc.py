@@ -41,6 +41,8 @@ class AsmcController(Tunable):
         ("MPC_XY_VEL_P_ACC", "kv_xy", 1.0, True),
         ("MPC_XY_VEL_MAX", "vxy_max", 1.0, False),
         ("MPC_TILTMAX_AIR", "tilt_max", math.pi / 180.0, False),
+        ("ASMC_XY_VEL_I", "ki_xy", 1.0, True),
+        ("ASMC_PAPER", "paper_p", 1.0, False),
     )
 
     def __init__(self, vehicle: Vehicle, store):
@@ -53,6 +55,7 @@ class AsmcController(Tunable):
         self.input_fault = False
         self.tilt_limited = False
         self.acc_sp_x = self.acc_sp_y = 0.0
+        self.ix = self.iy = 0.0  # horizontal velocity-error integrals, m/s^2 (NED)
         self.roll_c = self.pitch_c = 0.0
         self._publish()
 
@@ -74,6 +77,7 @@ class AsmcController(Tunable):
 
     def _derive(self) -> None:
         self._tan_tilt = _tan(self.tilt_max)
+        self._ki = 0.0 if self.paper_p >= 0.5 else self.ki_xy  # the paper says nothing about x-y
 
     # -- flags the core sets ------------------------------------------------------------------
     @property
@@ -83,6 +87,15 @@ class AsmcController(Tunable):
     @adapt_enabled.setter
     def adapt_enabled(self, v: bool) -> None:
         self.alt.adapt_enabled = bool(v)
+
+    @property
+    def mix_rp_cut(self) -> bool:
+        """The mixer cut roll/pitch last step (caller): the attitude integrals are frozen."""
+        return self.att.freeze_i
+
+    @mix_rp_cut.setter
+    def mix_rp_cut(self, v: bool) -> None:
+        self.att.freeze_i = bool(v)
 
     @property
     def thrust_limited(self) -> bool:
@@ -130,6 +143,7 @@ class AsmcController(Tunable):
         w.thrust = self.alt.u1
         w.tx = w.ty = w.tz = 0.0
         self.input_fault = False
+        self.ix = self.iy = 0.0
         self.roll_c, self.pitch_c = roll, pitch
         self._publish()
 
@@ -160,8 +174,10 @@ class AsmcController(Tunable):
             vsx *= f
             vsy *= f
         kv = self.kv_xy
-        ax = ref.ax + kv * (vsx - vx)
-        ay = ref.ay + kv * (vsy - vy)
+        evx = vsx - vx
+        evy = vsy - vy
+        ax = ref.ax + kv * evx + self.ix
+        ay = ref.ay + kv * evy + self.iy
         self.acc_sp_x = ax
         self.acc_sp_y = ay
         # acceleration -> roll/pitch commands: fc.control.position.accel_to_attitude, inlined
@@ -170,13 +186,31 @@ class AsmcController(Tunable):
             gz = GZ_MIN
         lim = gz * self._tan_tilt
         n2 = ax * ax + ay * ay
+        axl = ax
+        ayl = ay
         if n2 > lim * lim:
             f = lim / _sqrt(n2)
-            ax *= f
-            ay *= f
+            axl = ax * f
+            ayl = ay * f
             self.tilt_limited = True
         else:
             self.tilt_limited = False
+        ki = self._ki
+        if ki > 0.0:
+            # velocity integral with PX4's tracking anti-windup against the tilt limit (gain 2 / P),
+            # itself bounded by what the tilt limit can hold
+            arw = 2.0 / kv if kv > 1e-6 else 0.0
+            ix = self.ix + ki * (evx - arw * (ax - axl)) * dt
+            iy = self.iy + ki * (evy - arw * (ay - ayl)) * dt
+            n2 = ix * ix + iy * iy
+            if n2 > lim * lim:
+                f = lim / _sqrt(n2)
+                ix *= f
+                iy *= f
+            self.ix = ix
+            self.iy = iy
+        ax = axl
+        ay = ayl
         yaw = est.yaw
         c = _cos(yaw)
         s = _sin(yaw)

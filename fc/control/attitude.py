@@ -5,7 +5,7 @@ estimates would only drift in hover, so the attitude SMC is not adaptive)::
 
     e = angle - angle_d      (yaw: wrapped to [-pi, pi])
     S = de + lam e,          de = rate - rate_d
-    v = angle_dd_d - lam de - K S - eta sat(S / Phi)
+    v = angle_dd_d - lam de - ki e - K S - eta sat(S / Phi)     (S = de + lam e + ki int(e))
     tau_x = Ixx v - (Iyy - Izz) q r - Jr Omega_bar q
     tau_y = Iyy v - (Izz - Ixx) p r + Jr Omega_bar p
     tau_z = Izz v - (Ixx - Iyy) p q
@@ -43,7 +43,27 @@ PARAMS = [
     ParamDef("SMC_Y_PHI", 0.5, 0.01, 10.0, "rad/s", "yaw boundary-layer width Phi"),
     ParamDef("SMC_RP_WN", 15.0, 1.0, 100.0, "rad/s", "natural frequency of the roll/pitch set-point filter"),
     ParamDef("SMC_GYRO_FF", 1.0, 0.0, 1.0, "", "1: cancel the rotor gyroscopic torque Jr Omega_bar of eq. (4)-(5)"),
+    ParamDef("SMC_RP_I", 9.0, 0.0, 400.0, "1/s^2",
+             "roll/pitch integral sliding surface: S = de + lam e + SMC_RP_I int(e) (0 = the paper's surface)"),
+    ParamDef("SMC_Y_I", 1.0, 0.0, 100.0, "1/s^2", "yaw integral sliding surface gain (0 = the paper's surface)"),
+    ParamDef("SMC_RP_I_LIM", 40.0, 0.0, 500.0, "rad/s^2",
+             "roll/pitch: the largest disturbance acceleration (torque / inertia) the integral may hold (anti-windup)"),
+    ParamDef("SMC_Y_I_LIM", 3.0, 0.0, 100.0, "rad/s^2", "yaw: the largest disturbance acceleration the integral may hold"),
+    ParamDef("SMC_DO_RP_L", 500.0, 0.0, 5000.0, "rad/s^3",
+             "roll/pitch super-twisting disturbance observer on the gyro rate: bound L of the disturbance's rate of change "
+             "(alpha = 1.5 sqrt(L), beta = 1.1 L; 0 = off, the paper)"),
+    ParamDef("SMC_DO_Y_L", 20.0, 0.0, 5000.0, "rad/s^3", "yaw super-twisting disturbance observer: L (0 = off)"),
 ]
+
+
+def _s_hold(d: float, k: float, eta: float, phi: float) -> float:
+    """The surface value at which the reaching law K S + eta sat(S / Phi) balances a disturbance
+    acceleration d >= 0 (rad/s^2): the integral's anti-windup bound is this over its gain."""
+    kk = k + eta / phi
+    s = d / kk if kk > 0.0 else 0.0
+    if s > phi and k > 0.0:
+        s = (d - eta) / k
+    return s if s > 0.0 else 0.0
 
 
 class AttitudeSmc(Tunable):
@@ -62,9 +82,17 @@ class AttitudeSmc(Tunable):
         ("SMC_Y_PHI", "phi_y", 1.0, True),
         ("SMC_RP_WN", "wn", 1.0, True),
         ("SMC_GYRO_FF", "gyro_ff", 1.0, True),
+        ("SMC_RP_I", "ki_rp", 1.0, True),
+        ("SMC_Y_I", "ki_y", 1.0, True),
+        ("SMC_RP_I_LIM", "ilim_rp", 1.0, False),
+        ("SMC_Y_I_LIM", "ilim_y", 1.0, False),
+        ("SMC_DO_RP_L", "do_l_rp", 1.0, False),
+        ("SMC_DO_Y_L", "do_l_y", 1.0, False),
+        ("ASMC_PAPER", "paper_p", 1.0, False),
     )
 
     def __init__(self, vehicle, store):
+        self.motor_tau = vehicle.motor_tau
         self.Ixx = vehicle.Ixx
         self.Iyy = vehicle.Iyy
         self.Izz = vehicle.Izz
@@ -77,6 +105,20 @@ class AttitudeSmc(Tunable):
         self._iphi_rp = 1.0 / self.phi_rp
         self._iphi_y = 1.0 / self.phi_y
         self._dt = -1.0
+        # the paper's attitude law ("same steps" as altitude): no switching term, no integral
+        self.paper = self.paper_p >= 0.5
+        p = self.paper
+        self._eta_rp = 0.0 if p else self.eta_rp
+        self._eta_y = 0.0 if p else self.eta_y
+        self._ki_rp = 0.0 if p else self.ki_rp
+        self._ki_y = 0.0 if p else self.ki_y
+        # anti-windup: |ki sigma| at most the surface that holds SMC_*_I_LIM
+        self._smax_rp = _s_hold(self.ilim_rp, self.k_rp, self._eta_rp, self.phi_rp)
+        self._smax_y = _s_hold(self.ilim_y, self.k_y, self._eta_y, self.phi_y)
+        lrp = 0.0 if p else self.do_l_rp
+        ly = 0.0 if p else self.do_l_y
+        self._do_a_rp, self._do_b_rp = 1.5 * math.sqrt(lrp), 1.1 * lrp
+        self._do_a_y, self._do_b_y = 1.5 * math.sqrt(ly), 1.1 * ly
 
     def reset(self, roll: float = 0.0, pitch: float = 0.0) -> None:
         self._snap_gains()
@@ -91,7 +133,15 @@ class AttitudeSmc(Tunable):
         self.ddroll_d = self.ddpitch_d = self.ddyaw_d = 0.0
         self.s_roll = self.s_pitch = self.s_yaw = 0.0
         self.e_roll = self.e_pitch = self.e_yaw = 0.0
+        self.i_roll = self.i_pitch = self.i_yaw = 0.0  # integrals of the errors, rad s
+        # super-twisting disturbance observers on the body rates: rate estimates and disturbance
+        # accelerations (rad/s^2) d_*; the torques the rotors deliver now (the last command through
+        # the motor lag)
+        self._wp = self._wq = self._wr = None
+        self.d_roll = self.d_pitch = self.d_yaw = 0.0
+        self._txf = self._tyf = self._tzf = 0.0
         self.tx = self.ty = self.tz = 0.0
+        self.freeze_i = False  # set by the caller while the mixer cuts roll/pitch/yaw (anti-windup)
 
     def update(self, est, roll_c: float, pitch_c: float, yaw_d: float, yaw_rate_d: float,
                yaw_acc_d: float, omega_bar: float, dt: float) -> None:
@@ -128,36 +178,71 @@ class AttitudeSmc(Tunable):
         Iyy = self.Iyy
         Izz = self.Izz
         jo = self.gyro_ff * self.Jr * omega_bar
-        # roll
+        if self._do_b_rp > 0.0 or self._do_b_y > 0.0:
+            self._observe(p, q, r, Ixx, Iyy, Izz, self.Jr * omega_bar, dt)
+        # roll; integral sliding surface S = de + lam e + ki int(e), v = dd_d - lam de - ki e - K S - eta sat
         lam = self.lam_rp
         k = self.k_rp
-        eta = self.eta_rp
+        eta = self._eta_rp
         iphi = self._iphi_rp
+        ki = self._ki_rp
+        frz = self.freeze_i
         e = est.roll - r0
         de = p - droll
-        s = de + lam * e
+        if ki > 0.0:
+            ig = self.i_roll
+            if not frz:
+                ig += e * dt
+                lim = self._smax_rp / ki
+                ig = lim if ig > lim else (-lim if ig < -lim else ig)
+                self.i_roll = ig
+            s = de + lam * e + ki * ig
+        else:
+            s = de + lam * e
         x = s * iphi
         sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-        self.tx = Ixx * (ddroll - lam * de - k * s - eta * sat) - (Iyy - Izz) * q * r - jo * q
+        self.tx = (Ixx * (ddroll - lam * de - ki * e - k * s - eta * sat - self.d_roll)
+                   - (Iyy - Izz) * q * r - jo * q)
         self.s_roll = s
         self.e_roll = e
         # pitch
         e = est.pitch - p0
         de = q - dpitch
-        s = de + lam * e
+        if ki > 0.0:
+            ig = self.i_pitch
+            if not frz:
+                ig += e * dt
+                lim = self._smax_rp / ki
+                ig = lim if ig > lim else (-lim if ig < -lim else ig)
+                self.i_pitch = ig
+            s = de + lam * e + ki * ig
+        else:
+            s = de + lam * e
         x = s * iphi
         sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-        self.ty = Iyy * (ddpitch - lam * de - k * s - eta * sat) - (Izz - Ixx) * p * r + jo * p
+        self.ty = (Iyy * (ddpitch - lam * de - ki * e - k * s - eta * sat - self.d_pitch)
+                   - (Izz - Ixx) * p * r + jo * p)
         self.s_pitch = s
         self.e_pitch = e
         # yaw (wrapped error)
         lam = self.lam_y
+        ki = self._ki_y
         e = _rem(est.yaw - yaw_d, TWO_PI)
         de = r - yaw_rate_d
-        s = de + lam * e
+        if ki > 0.0:
+            ig = self.i_yaw
+            if not frz:
+                ig += e * dt
+                lim = self._smax_y / ki
+                ig = lim if ig > lim else (-lim if ig < -lim else ig)
+                self.i_yaw = ig
+            s = de + lam * e + ki * ig
+        else:
+            s = de + lam * e
         x = s * self._iphi_y
         sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-        self.tz = Izz * (yaw_acc_d - lam * de - self.k_y * s - self.eta_y * sat) - (Ixx - Iyy) * p * q
+        self.tz = (Izz * (yaw_acc_d - lam * de - ki * e - self.k_y * s - self._eta_y * sat - self.d_yaw)
+                   - (Ixx - Iyy) * p * q)
         self.s_yaw = s
         self.e_yaw = e
         self.roll_d = r0
@@ -169,3 +254,44 @@ class AttitudeSmc(Tunable):
         self.ddroll_d = ddroll
         self.ddpitch_d = ddpitch
         self.ddyaw_d = yaw_acc_d
+
+    def _observe(self, p: float, q: float, r: float, Ixx: float, Iyy: float, Izz: float, jo: float,
+                 dt: float) -> None:
+        """Super-twisting disturbance observers (the paper's eq. 21-22 on the body rates): for each
+        axis ``w' = f + d`` with ``f`` the modelled angular acceleration (the torque the rotors
+        deliver now, i.e. the last command through the motor lag, plus eq. (4)-(6)'s coupling and
+        gyroscopic terms), ``e = w_meas - w_hat``, ``w_hat' = f + d_hat + alpha |e|^(1/2) sgn e``,
+        ``d_hat' = beta sgn e``: d_hat converges in finite time to any disturbance whose rate stays
+        below L (Levant gains alpha = 1.5 sqrt(L), beta = 1.1 L) and is bounded by SMC_*_I_LIM."""
+        k = dt / (self.motor_tau + dt)
+        txf = self._txf = self._txf + (self.tx - self._txf) * k
+        tyf = self._tyf = self._tyf + (self.ty - self._tyf) * k
+        tzf = self._tzf = self._tzf + (self.tz - self._tzf) * k
+        if self._wp is None:
+            self._wp, self._wq, self._wr = p, q, r
+        a = self._do_a_rp
+        b = self._do_b_rp
+        lim = self.ilim_rp
+        if b > 0.0:
+            e = p - self._wp
+            se = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+            rt = math.sqrt(e if e > 0.0 else -e)
+            self._wp += ((txf + (Iyy - Izz) * q * r + jo * q) / Ixx + self.d_roll + a * rt * se) * dt
+            d = self.d_roll + b * se * dt
+            self.d_roll = lim if d > lim else (-lim if d < -lim else d)
+            e = q - self._wq
+            se = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+            rt = math.sqrt(e if e > 0.0 else -e)
+            self._wq += ((tyf + (Izz - Ixx) * p * r - jo * p) / Iyy + self.d_pitch + a * rt * se) * dt
+            d = self.d_pitch + b * se * dt
+            self.d_pitch = lim if d > lim else (-lim if d < -lim else d)
+        b = self._do_b_y
+        if b > 0.0:
+            a = self._do_a_y
+            lim = self.ilim_y
+            e = r - self._wr
+            se = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+            rt = math.sqrt(e if e > 0.0 else -e)
+            self._wr += ((tzf + (Ixx - Iyy) * p * q) / Izz + self.d_yaw + a * rt * se) * dt
+            d = self.d_yaw + b * se * dt
+            self.d_yaw = lim if d > lim else (-lim if d < -lim else d)
