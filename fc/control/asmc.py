@@ -42,6 +42,8 @@ class AsmcController(Tunable):
         ("MPC_XY_VEL_MAX", "vxy_max", 1.0, False),
         ("MPC_TILTMAX_AIR", "tilt_max", math.pi / 180.0, False),
         ("ASMC_XY_VEL_I", "ki_xy", 1.0, True),
+        ("ASMC_XY_VEL_D", "kd_xy", 1.0, True),
+        ("MPC_VELD_LP", "veld_lp", 1.0, False),
         ("ASMC_PAPER", "paper_p", 1.0, False),
     )
 
@@ -56,6 +58,8 @@ class AsmcController(Tunable):
         self.tilt_limited = False
         self.acc_sp_x = self.acc_sp_y = 0.0
         self.ix = self.iy = 0.0  # horizontal velocity-error integrals, m/s^2 (NED)
+        self._vdx = self._vdy = 0.0  # low-passed horizontal velocity derivatives, m/s^2
+        self._vx0 = self._vy0 = 0.0
         self.roll_c = self.pitch_c = 0.0
         self._publish()
 
@@ -78,6 +82,8 @@ class AsmcController(Tunable):
     def _derive(self) -> None:
         self._tan_tilt = _tan(self.tilt_max)
         self._ki = 0.0 if self.paper_p >= 0.5 else self.ki_xy  # the paper says nothing about x-y
+        self._kd = 0.0 if self.paper_p >= 0.5 else self.kd_xy
+        self._dt_d = -1.0
 
     # -- flags the core sets ------------------------------------------------------------------
     @property
@@ -144,6 +150,11 @@ class AsmcController(Tunable):
         w.tx = w.ty = w.tz = 0.0
         self.input_fault = False
         self.ix = self.iy = 0.0
+        self._vdx = self._vdy = 0.0
+        if est is not None and (est.vx + est.vy) - (est.vx + est.vy) == 0.0:
+            self._vx0, self._vy0 = est.vx, est.vy
+        else:
+            self._vx0 = self._vy0 = 0.0
         self.roll_c, self.pitch_c = roll, pitch
         self._publish()
 
@@ -178,6 +189,21 @@ class AsmcController(Tunable):
         evy = vsy - vy
         ax = ref.ax + kv * evx + self.ix
         ay = ref.ay + kv * evy + self.iy
+        kd = self._kd
+        if kd > 0.0:  # velocity-derivative damping (PX4's MPC_XY_VEL_D_ACC, low-passed at MPC_VELD_LP)
+            if dt != self._dt_d:
+                self._dt_d = dt
+                self._al_v = 1.0 - math.exp(-6.283185307179586 * self.veld_lp * dt)
+            al = self._al_v
+            idt = 1.0 / dt
+            vdx = self._vdx + al * ((vx - self._vx0) * idt - self._vdx)
+            vdy = self._vdy + al * ((vy - self._vy0) * idt - self._vdy)
+            self._vdx = vdx if (vdx > 1e-30 or vdx < -1e-30) else 0.0
+            self._vdy = vdy if (vdy > 1e-30 or vdy < -1e-30) else 0.0
+            ax -= kd * vdx
+            ay -= kd * vdy
+        self._vx0 = vx
+        self._vy0 = vy
         self.acc_sp_x = ax
         self.acc_sp_y = ay
         # acceleration -> roll/pitch commands: fc.control.position.accel_to_attitude, inlined
