@@ -9,7 +9,7 @@ Public API::
     PidController(vehicle, store)            same interface (mass_hat = nominal mass)
     Mixer(vehicle)                           .mix(wrench, u_out) -> bool (saturated)
     make_controller(vehicle, store)          the controller FC_CTRL selects (0 ASMC, 1 PID)
-    CONTROLLERS                              name -> the parameters that select it (asmc, pid, px4_hte)
+    CONTROLLERS                              name -> the parameters that select it (asmc, asmc_paper, pid, px4_hte)
     controller_params(name)                  CONTROLLERS[name], or ValueError naming the known ones
     ControlChain(vehicle, store)             refgen -> controller -> mixer with idle / arming /
                                              FC_CTRL hand-over handled: .control(sp, est, dt, armed)
@@ -37,6 +37,10 @@ PARAMS = list(_P_PID[:1]) + list(_P_ALT) + list(_P_ATT) + list(_P_POS) + list(_P
 # estimator (MPC_USE_HTE, whose PX4 default is 1).
 CONTROLLERS: dict[str, dict[str, float]] = {
     "asmc": {"FC_CTRL": 0.0},
+    # the paper as written (eq. 17, 20, 23, the attitude laws without switching term or integral);
+    # the paper gives no gains: PAPER-NOTES' critically damped gamma* = K^2 m / (4 g^2) for K = 5,
+    # and the paper-like lambda 2 (docs/CONTROL.md)
+    "asmc_paper": {"FC_CTRL": 0.0, "ASMC_PAPER": 1.0, "STO_Z_MODE": 1.0, "ASMC_GAMMA": 0.032, "ASMC_Z_LAM": 2.0},
     "pid": {"FC_CTRL": 1.0, "MPC_USE_HTE": 0.0},
     "px4_hte": {"FC_CTRL": 1.0, "MPC_USE_HTE": 1.0},
 }

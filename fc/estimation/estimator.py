@@ -621,6 +621,13 @@ class Estimator:
             u1 = self._u1f; tx = self._txf; ty = self._tyf; tz = self._tzf  # noqa: E702
         if self._z_model:
             f = (r22 * u1 / m_hat - G) if 1e-3 < m_hat < 1e3 else a_up
+            # eq. (23) is a flight model: at or below the ground (the baro zero) the ground's
+            # reaction holds the vehicle, so the model acceleration is never downward there (else,
+            # with the motors off, the observer integrates a free fall that beta < g cannot stop)
+            if f < 0.0 and z.x1 <= 0.0:
+                f = 0.0
+                if z.x2 < 0.0:
+                    z.x2 = 0.0
         else:
             f = a_up
         if z.hold > 0.5 * dt:  # SuperTwistingObserver.predict, inlined, plus the bias integral
