@@ -79,7 +79,7 @@ PARAMS = [
     ParamDef("ASMC_ID_TRACK", 0.0, 0.0, 100.0, "",
              "identifier: weight of the tracking-error gradient (the S term of eq. 20) applied through its covariance (composite adaptation)"),
     ParamDef("ASMC_F_MAX", 5.0, 0.0, 50.0, "N", "bound of the additive vertical force estimate |F_hat|"),
-    ParamDef("ASMC_ID_X_MIN", 0.0, 0.0, 5.0, "N",
+    ParamDef("ASMC_ID_X_MIN", 0.1, 0.0, 5.0, "N",
              "identifier: the mass is identified only from thrust variations (T - T0) at least this large"),
     ParamDef("ASMC_PAPER", 0.0, 0.0, 1.0, "",
              "1: the paper's law as written: eq. (20)'s regressor (without -K S), no switching term, "
