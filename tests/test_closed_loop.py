@@ -27,6 +27,81 @@ def mass_change():
     return sc, run(sc, controller="asmc")
 
 
+_FLIGHTS: dict = {}
+
+
+def flight(name: str, ctrl: str = "asmc"):
+    """(scenario, trace, metrics) of one bench flight, flown once per test session: the full stack
+    (plant, sensors, estimator, controller) on a bundled scenario, the baselines with the bench's
+    tuning (bench/__main__.py TUNING), metrics from ground truth (bench/metrics.py)."""
+    from bench.__main__ import TUNING
+    key = (name, ctrl)
+    if key not in _FLIGHTS:
+        sc = load_scenario(SCEN / f"{name}.toml")
+        tr = run(sc, controller=ctrl, params=TUNING.get(ctrl))
+        _FLIGHTS[key] = (sc, tr, metrics.flight_metrics(sc, tr, ctrl))
+    return _FLIGHTS[key]
+
+
+# ---- the issue's targets, asserted as they are stated (docs/BENCHMARKS.md, bench/targets.py) ----
+def test_target_mass_change_dip_and_time_to_2pct():
+    """mass_change: ASMC dip at most 0.12 m and at most half the px4_hte dip; m_hat within 2 % at
+    most 1.5 s after each change; the px4_hte baseline's own hover thrust within 2 % in 3 s."""
+    m = flight("mass_change")[2]
+    b = flight("mass_change", "px4_hte")[2]
+    assert m["dip_m"] <= 0.12 and m["dip_m"] <= 0.5 * b["dip_m"], (m["dip_m"], b["dip_m"])
+    assert "mass_t2pct_change_s" not in m["not_reached"] and m["mass_t2pct_change_s"] <= 1.5, m
+    assert "mass_t2pct_change_s" not in b["not_reached"] and b["mass_t2pct_change_s"] <= 3.0, b
+
+
+def test_target_disturbance_force_is_not_learnt_as_mass():
+    """disturbance (2 N down for 0.5 s): m_hat error under 5 % throughout the force; dip no worse
+    than px4_hte's."""
+    m = flight("disturbance")[2]
+    b = flight("disturbance", "px4_hte")[2]
+    assert m["mass_err_force_pct"] is not None and m["mass_err_force_pct"] < 5.0, m
+    assert m["dip_m"] <= b["dip_m"], (m["dip_m"], b["dip_m"])
+
+
+@pytest.mark.parametrize("name", ["wind_steady", "motor_weak"])
+def test_target_wind_and_weak_motor_rejected(name):
+    """A steady 4 m/s wind and a motor at 70 %: mean horizontal offset at most 5 cm, worst 0.5 m,
+    tilt back within 2 deg of its trim in at most 3 s; no failsafe."""
+    m = flight(name)[2]
+    assert m["xy_offset_m"] <= 0.05 and m["xy_max_m"] <= 0.5, m
+    assert m["tilt_recover_s"] is not None and m["tilt_recover_s"] <= 3.0, m
+    assert "tilt_recover_s" not in m["not_reached"] and m["failsafes"] == 0
+
+
+def test_target_noise_low_rmse_and_chattering():
+    """noise_low: altitude RMSE at most 1 cm; u1_tv below both baselines'."""
+    m = flight("noise_low")[2]
+    assert m["alt_rmse_m"] <= 0.01, m
+    for base in ("pid", "px4_hte"):
+        assert m["u1_tv"] < flight("noise_low", base)[2]["u1_tv"], base
+
+
+def test_target_cg_offset_no_worse_than_px4_hte():
+    """cg_offset (1.8 cm, the fc not told): altitude RMSE and horizontal offset no worse than
+    px4_hte's, and no failsafe (the bench checks model_mismatch, sensor_delay and gusts alike)."""
+    m = flight("cg_offset")[2]
+    b = flight("cg_offset", "px4_hte")[2]
+    assert m["failsafes"] == 0
+    assert m["xy_offset_m"] <= b["xy_offset_m"], (m["xy_offset_m"], b["xy_offset_m"])
+    assert m["alt_rmse_m"] <= b["alt_rmse_m"], (m["alt_rmse_m"], b["alt_rmse_m"])
+
+
+def test_paper_configuration_flies_and_its_observer_stays_above_ground():
+    """asmc_paper (eq. 17, 20, 23 as written) flies mass_change: before the fix its eq.-23 observer
+    integrated a free fall on the ground (-2.4 m) and fired the divergence failsafe."""
+    sc, tr, m = flight("mass_change", "asmc_paper")
+    assert m["failsafes"] == 0
+    armed = tr.fc["armed"] > 0.5
+    assert np.min(-tr.fc["z"][armed]) > -0.05  # the estimate never sinks into the ground
+    assert m["alt_rmse_m"] < 0.03 and m["dip_m"] < 0.3, m
+    assert "mass_t2pct_change_s" not in m["not_reached"], m
+
+
 def _at(trace, t):
     return int(np.searchsorted(trace.fc["t"], t))
 

@@ -353,6 +353,142 @@ def test_lyapunov_derivative_is_exactly_minus_m_k_s2():
         assert abs(err_f) <= 0.75 * abs(err_c) + 1e-9  # what is left at dt really is O(dt)
 
 
+def _flown_alt_loop(seconds, dt=0.002, events=(), record=None, **over):
+    """The altitude law in the configuration that is flown (every default: identifier on, U1
+    low-pass 4 Hz, switching term, dead-zone) on an exact vertical plant with a first-order rotor
+    lag: ``m ddz = cc T - m g + F``, T the rotor thrust following U1 through the lag of the speed."""
+    st = store(**over)
+    v = Vehicle()
+    alt = AltitudeAsmc(v.thrust_max, st, v.motor_tau)
+    m, F = 0.486, 0.0
+    z, dz = 1.0, 0.0
+    cc = math.cos(0.05) * math.cos(-0.03)
+    n = math.sqrt(m * G / cc / v.thrust_max)  # normalised rotor speed, hovering
+    alt.reset(thrust=m * G / cc, cc=cc)
+    alt.in_air = True
+    lag = 1.0 - math.exp(-dt / v.motor_tau)
+    a = 0.0
+    events = sorted(events)
+    for k in range(int(round(seconds / dt))):
+        t = k * dt
+        while events and events[0][0] <= t:
+            m, F = events.pop(0)[1](m, F)
+        u1 = alt.update(z, dz, 1.0, 0.0, 0.0, cc, dt, a)
+        n += (math.sqrt(max(u1, 0.0) / v.thrust_max) - n) * lag
+        T = v.thrust_max * n * n
+        a = (cc * T + F) / m - G
+        if record is not None:
+            record(t, z, dz, alt, m, F, cc, T)
+        z += dz * dt + 0.5 * a * dt * dt
+        dz += a * dt
+    return alt
+
+
+def test_flown_altitude_loop_iss_bound_and_identifier_convergence():
+    """The configuration that is flown does not cancel the mass term exactly (the estimates are
+    identified, U1 is low-passed), so eq. (19)'s dV = -m K S^2 is replaced by the modular argument of
+    docs/CONTROL.md: with Delta = cc T - (m w - F) what the plant receives beyond the ideal
+    (true-parameter) control, ``m dS = -m K S - m eta sat(S/Phi) + Delta`` exactly, so
+    V_S = m S^2 / 2 has ``dV_S = -m K S^2 - m eta S sat + S Delta``: input-to-state stable in Delta.
+    Checked on every step (to the sampling's first order), and Delta -> 0 after a mass step and a
+    force pulse because the identifier converges: the loop returns to S = 0."""
+    rows = []
+
+    def rec(t, z, dz, alt, m, F, cc, T):
+        s = dz + alt.lam * (z - 1.0)
+        x = s / alt.phi
+        sat = max(-1.0, min(1.0, x))
+        w = -alt.lam * dz - alt.K * s - alt.eta * sat + G
+        rows.append((t, 0.5 * m * s * s, s, cc * T - (m * w - F), m, alt.K, alt.eta, sat, alt.m_hat, alt.f_hat, F))
+
+    def heavier(m, F):
+        return m + 0.2, F
+
+    def push(m, F):
+        return m, -1.5
+
+    def release(m, F):
+        return m, 0.0
+
+    dt = 0.002
+    _flown_alt_loop(9.0, dt, events=[(1.0, heavier), (5.0, push), (5.5, release)], record=rec)
+    events = (1.0, 5.0, 5.5)
+    for (t0, v0, s0, d0, m0, k, eta, sat0, *_), (t1, v1, s1, d1, m1, *_r) in zip(rows, rows[1:]):
+        if m1 != m0 or any(t0 - 2 * dt < te <= t1 + dt for te in events):
+            continue  # the plant itself jumps here
+        dv = (v1 - v0) / dt  # = m S_mid (S1 - S0) / dt exactly: compare at the midpoint
+        sm, dm = 0.5 * (s0 + s1), 0.5 * (d0 + d1)
+        bound = -m0 * k * sm * sm - m0 * eta * sm * max(-1.0, min(1.0, sm / 0.2)) + sm * dm
+        scale = m0 * k * sm * sm + abs(sm * dm) + 1e-9
+        assert dv == pytest.approx(bound, abs=0.02 * scale + 1e-7), (t0, dv, bound)
+    after = [r for r in rows if 2.5 <= r[0] < 5.0 or 7.0 <= r[0]]
+    assert max(abs(r[3]) for r in after) < 0.01 * 0.686 * G  # Delta -> 0: within 1 % of the weight
+    assert max(abs(r[2]) for r in after) < 0.01  # S -> 0
+    last = rows[-1]
+    assert last[8] == pytest.approx(last[4], rel=0.005) and abs(last[9]) < 0.02  # m_hat, F_hat
+
+
+def test_flown_identifier_lyapunov_function_never_increases_between_resets():
+    """The identifier (a least-squares / Kalman estimate of beta = (1/m, (T0 + F)/m, -k_d/m)) has
+    W = (beta - beta_hat)^T P^-1 (beta - beta_hat), which an exact measurement can only decrease
+    (W_+ = W - eps^2 / (r^2 + phi^T P phi) with the prediction error eps, when the parameters are
+    constant and their random walks off). Checked along the flown loop's noise-free mass step,
+    between covariance resets and while no cap of P is active (caps and resets are the designed
+    exceptions: they forget); the centring T0 moves with a consistent re-basing of beta and P, which
+    leaves W unchanged."""
+    import numpy as np
+    seen = []
+
+    def rec(t, z, dz, alt, m, F, cc, T):
+        b_true = np.array([1.0 / m, (alt._t0 + F) / m, 0.0])
+        b_hat = np.array([1.0 / alt.m_hat, (alt._t0 + alt.f_hat) / alt.m_hat, alt._b2])
+        P = np.array([[alt._p11, alt._p12, alt._p13], [alt._p12, alt._p22, alt._p23],
+                      [alt._p13, alt._p23, alt._p33]])
+        e = b_true - b_hat
+        capped = alt._p11 >= alt.id_pm * (1 - 1e-9) or alt._p22 >= alt.id_pf * (1 - 1e-9)
+        seen.append((t, float(e @ np.linalg.solve(P, e)), alt.id_resets, capped, m))
+
+    _flown_alt_loop(4.0, events=[(1.0, lambda m, F: (m + 0.2, F))], record=rec,
+                    ASMC_ID_Q_M=0.0, ASMC_ID_Q_F=0.0, ASMC_ID_X_MIN=0.0)
+    checked = 0
+    for a, b in zip(seen, seen[1:]):
+        if a[2] == b[2] and not a[3] and not b[3] and a[4] == b[4]:
+            assert b[1] <= a[1] * (1 + 1e-6) + 1e-9, (a, b)
+            checked += 1
+    assert checked > 1000  # most of the flight was checked
+    assert seen[-1][1] < 1e-6 * max(w for _, w, *_ in seen)  # and it really converged
+
+
+def test_paper_regressor_lyapunov_derivative_is_minus_k_mhat_s2():
+    """The paper's own law, selectable (ASMC_PAPER): eq. (20)'s regressor without -K S and no
+    switching term. Its loop is m dS = -m_hat K S - m_tilde (ddz_d - lam de + g), so eq. (19)'s V has
+    dV/dt = -K m_hat S^2 (not -m K S^2): a descent only while m_hat > 0. Checked with the same
+    Richardson extrapolation as the exact law's test."""
+    def rows(dt, seconds=2.0):
+        st = store(ASMC_PAPER=1.0, ASMC_M_MIN=0.01, ASMC_M_MAX=10.0)
+        m, gamma = 0.686, st.get("ASMC_GAMMA")
+        out = []
+
+        def rec(t, z, dz, alt):
+            zd, dzd, _ = _traj(t + dt)
+            s = (dz - dzd) + alt.lam * (z - zd)
+            mt = m - alt.m_hat
+            out.append((0.5 * m * s * s + mt * mt / (2.0 * gamma), -alt.K * alt.m_hat * s * s))
+
+        _alt_loop(m, 0.486, seconds, dt, st, _traj, record=rec)
+        return out
+
+    h = 1e-4
+    coarse, fine = rows(h), rows(h / 2)
+    for i in range(99, len(coarse) - 1, 500):
+        (v0, d0), (v1, d1) = coarse[i], coarse[i + 1]
+        (w0, g0), (w1, g1) = fine[2 * i + 1], fine[2 * i + 3]
+        dv = 0.5 * (g0 + g1)
+        err_c = (v1 - v0) / h - 0.5 * (d0 + d1)
+        err_f = (w1 - w0) / h - dv
+        assert 2.0 * err_f - err_c == pytest.approx(0.0, abs=0.01 * abs(dv) + 1e-9), ((i + 1) * h, dv)
+
+
 def test_mass_estimate_converges_and_dead_zone_bounds_the_bias():
     st = store()
     alt, z, _ = _alt_loop(0.686, 0.486, 8.0, 0.002, st, lambda t: (1.0, 0.0, 0.0))
