@@ -139,6 +139,7 @@ class AltitudeAsmc(Tunable):
         self.f_hat = 0.0
         self.kd_hat = 0.0
         self._dz_prev = 0.0
+        self._a_last = math.nan
         self._bind_params(store)
         self.m_hat = self._project(self.m0)
         self._id_reset_state()
@@ -189,6 +190,7 @@ class AltitudeAsmc(Tunable):
         self._n_act = math.sqrt(self._t_act / self.thrust_max)  # normalised rotor speed acting
         self._t0 = self._t_act  # the identifier's centring thrust (a slow low-pass of T), N
         self._n_rej = 0
+        self._pinned = False  # the mass estimate sits on a projection bound
         self._r2_lp = self.id_r * self.id_r
         self.in_air = False
         self.id_resets = 0
@@ -279,12 +281,13 @@ class AltitudeAsmc(Tunable):
                 self.in_air = False
             elif z > ID_IN_AIR_M:
                 self.in_air = True
-            if free and self.in_air:
+            if free and self.in_air and a_up != self._a_last:  # (a held sample says nothing new)
                 self._identify(ta * cc, a_up + G, self._dz_prev, s, w, dt)
                 self.adapting = True
             else:
                 self.dm_hat = 0.0
                 self.adapting = False
+            self._a_last = a_up
         elif (free and (paper or s > self.s_dz or s < -self.s_dz)):
             # adaptation (20)*, with dead-zone and projection (the paper: neither)
             dm = -self.gamma * s * w_reg
@@ -364,6 +367,7 @@ class AltitudeAsmc(Tunable):
                 t0 = thrust_v
                 x = 0.0
                 p11 = self.id_pm; p12 = 0.0; p13 = 0.0; p22 = self.id_pf; p23 = 0.0  # noqa: E702
+                self._pinned = False
                 q1 = 0.0
                 q2 = p22
                 q3 = p33 * v
@@ -404,7 +408,16 @@ class AltitudeAsmc(Tunable):
                 c -= kt * (p12 * g1 + p22 * g2) * s * dt
                 b2 -= kt * (p13 * g1 + p23 * g2) * s * dt
         m_new = 1.0 / b1 if b1 > 1e-9 else self._hi
-        m_new = self._lo if m_new < self._lo else (self._hi if m_new > self._hi else m_new)
+        if m_new < self._lo or m_new > self._hi:
+            # projection for the least squares: the mass is held on its bound and taken as known
+            # there (its covariance row zeroed), so the force cannot explain it away; it stays on
+            # the bound (the mass-pinned failsafe watches) until the random walk or a reset frees it
+            m_new = self._lo if m_new < self._lo else self._hi
+            p11 = p12 = p13 = 0.0
+            self._pinned = True
+        elif self._pinned:  # held on the bound until a reset brings new evidence
+            m_new = m_hat
+            p11 = p12 = p13 = 0.0
         f_new = c * m_new - t0
         fm = self.f_max
         f_new = fm if f_new > fm else (-fm if f_new < -fm else f_new)

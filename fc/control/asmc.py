@@ -60,6 +60,7 @@ class AsmcController(Tunable):
         self.ix = self.iy = 0.0  # horizontal velocity-error integrals, m/s^2 (NED)
         self._vdx = self._vdy = 0.0  # low-passed horizontal velocity derivatives, m/s^2
         self._vx0 = self._vy0 = 0.0
+        self._azu_last = math.nan
         self.roll_c = self.pitch_c = 0.0
         self._publish()
 
@@ -122,6 +123,13 @@ class AsmcController(Tunable):
 
     e_z = property(lambda self: self.alt.e)
     f_hat = property(lambda self: self.alt.f_hat)
+
+    @property
+    def hover_thrust_n(self) -> float:
+        """The collective that holds a level hover, N: m_hat g - F_hat (the identified additive force
+        is not mass: consumers of a hover thrust, the land detector and the blind landing, want this
+        rather than mass_hat g)."""
+        return self.alt.m_hat * G - self.alt.f_hat
     w_reg = property(lambda self: self.alt.w)
     u1 = property(lambda self: self.alt.u1)
     dm_hat = property(lambda self: self.alt.dm_hat)
@@ -189,8 +197,13 @@ class AsmcController(Tunable):
         evy = vsy - vy
         ax = ref.ax + kv * evx + self.ix
         ay = ref.ay + kv * evy + self.iy
+        # a bit-identical accelerometer reading means the estimator is holding the last good sample
+        # over bad ones (it coasts): no new information for the derivative or the integral
+        azu = est.az_up
+        held = azu == self._azu_last
+        self._azu_last = azu
         kd = self._kd
-        if kd > 0.0:  # velocity-derivative damping (PX4's MPC_XY_VEL_D_ACC, low-passed at MPC_VELD_LP)
+        if kd > 0.0 and not held:  # velocity-derivative damping (PX4's MPC_XY_VEL_D_ACC, low-passed at MPC_VELD_LP)
             if dt != self._dt_d:
                 self._dt_d = dt
                 self._al_v = 1.0 - math.exp(-6.283185307179586 * self.veld_lp * dt)
@@ -222,7 +235,7 @@ class AsmcController(Tunable):
         else:
             self.tilt_limited = False
         ki = self._ki
-        if ki > 0.0:
+        if ki > 0.0 and not held:
             # velocity integral with PX4's tracking anti-windup against the tilt limit (gain 2 / P),
             # itself bounded by what the tilt limit can hold
             arw = 2.0 / kv if kv > 1e-6 else 0.0

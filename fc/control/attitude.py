@@ -138,6 +138,7 @@ class AttitudeSmc(Tunable):
         # accelerations (rad/s^2) d_*; the torques the rotors deliver now (the last command through
         # the motor lag)
         self._wp = self._wq = self._wr = None
+        self._p_last = self._q_last = self._r_last = math.nan
         self.d_roll = self.d_pitch = self.d_yaw = 0.0
         self._txf = self._tyf = self._tzf = 0.0
         self.tx = self.ty = self.tz = 0.0
@@ -269,6 +270,14 @@ class AttitudeSmc(Tunable):
         tzf = self._tzf = self._tzf + (self.tz - self._tzf) * k
         if self._wp is None:
             self._wp, self._wq, self._wr = p, q, r
+        if p == self._p_last and q == self._q_last and r == self._r_last:
+            # a repeated gyro sample (the estimator holds the last good one over bad samples) says
+            # nothing new: integrating the model against it would wind the disturbance up
+            self._wp, self._wq, self._wr = p, q, r
+            return
+        self._p_last = p
+        self._q_last = q
+        self._r_last = r
         a = self._do_a_rp
         b = self._do_b_rp
         lim = self.ilim_rp

@@ -200,6 +200,11 @@ class PidController(Tunable):
     def mass_hat(self) -> float:
         return self.m_nom
 
+    @property
+    def hover_thrust_n(self) -> float:
+        """The collective it takes for a level hover, N (h thrust_max)."""
+        return self.hover_thrust * self.thrust_max
+
     def reset(self, est: StateEstimate | None = None, keep_mass: bool = False,
               thrust: float | None = None) -> None:
         """Integrators to zero (or, with ``thrust``, the vertical one such that U1 = thrust).

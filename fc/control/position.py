@@ -30,7 +30,7 @@ PARAMS = [
     ParamDef("MPC_XY_P", 0.95, 0.0, 5.0, "1/s", "horizontal position gain: v_sp = v_ref + P (p_ref - p)"),
     ParamDef("MPC_XY_VEL_P_ACC", 1.8, 0.0, 15.0, "1/s", "horizontal velocity gain: a_sp = a_ref + P (v_sp - v) + ..."),
     ParamDef("MPC_TILTMAX_AIR", 35.0, 5.0, 70.0, "deg", "maximum tilt commanded in flight"),
-    ParamDef("ASMC_XY_VEL_D", 0.2, 0.0, 2.0, "",
+    ParamDef("ASMC_XY_VEL_D", 0.0, 0.0, 2.0, "",
              "ASMC: horizontal velocity-derivative damping gain (as PX4's MPC_XY_VEL_D_ACC; 0 = none, as the paper)"),
     ParamDef("ASMC_XY_VEL_I", 0.4, 0.0, 10.0, "1/s^2",
              "ASMC: horizontal velocity integral gain (anti-windup against the tilt limit; 0 = none, as the paper)"),
