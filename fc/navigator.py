@@ -22,6 +22,7 @@ IDLE, HOLD, TAKEOFF, LAND, GOTO, OFFBOARD = "IDLE", "HOLD", "TAKEOFF", "LAND", "
 # how far the take-off / landing ramps may run ahead of the vehicle, m
 CLIMB_LEAD_M = 1.0
 DESCENT_LEAD_M = 0.5
+TKO_ACC = 1.0  # m/s^2: the take-off ramp accelerates to MPC_TKO_SPEED and brakes to the target at this
 # ground contact: setpoint at least this far below the vehicle (NED z_sp - z), m
 CONTACT_ERR_M = 0.3
 CONTACT_T_THR = 0.8  # LAND, the descent stopped: thrust below this fraction of hover = ground contact
@@ -65,6 +66,7 @@ class Navigator:
         # target / ramp state
         self._x = self._y = self._z = self._yaw = NAN
         self._zr = NAN  # ramped z
+        self._vzr = 0.0
         self._speed_xy = NAN
         self._acc_rad = NAN
         self._yaw_t = 0.0
@@ -95,6 +97,7 @@ class Navigator:
         self._x, self._y = est.x, est.y
         self._z = z_target
         self._zr = est.z
+        self._vzr = 0.0  # the take-off ramp's climb rate, m/s (up)
         self._yaw = yaw
         self.reached = False
         self.ground_time = 0.0
@@ -179,10 +182,15 @@ class Navigator:
         elif b == TAKEOFF:
             v = self.store.get("MPC_TKO_SPEED")
             if self._zr > self._z:  # still climbing (NED: target is more negative)
-                # a monotone position ramp at MPC_TKO_SPEED, without a velocity feed-forward: the
-                # reference generator's carrot never passes it and its jerk-limited filter then
-                # never overshoots (docs/CONTROL.md); a feed-forward would be cut when the ramp stops
-                self._zr = max(self._z, min(self._zr, max(self._zr - v * dt, est.z - CLIMB_LEAD_M)))
+                # a monotone ramp at MPC_TKO_SPEED that starts and stops at TKO_ACC (it never passes
+                # the target), with its own velocity as feed-forward: the reference follows a smooth
+                # trajectory exactly (docs/CONTROL.md) and does not overshoot
+                d = self._zr - self._z
+                vr = min(v, self._vzr + TKO_ACC * dt, math.sqrt(2.0 * TKO_ACC * d))
+                zr = max(self._z, min(self._zr, max(self._zr - vr * dt, est.z - CLIMB_LEAD_M)))
+                self._vzr = (self._zr - zr) / dt if dt > 0.0 else 0.0
+                self._zr = zr
+                sp.vz = -self._vzr if zr > self._z else NAN
             sp.x, sp.y, sp.z, sp.yaw = self._x, self._y, self._zr, self._yaw
             self.reached = self._zr <= self._z and abs(est.z - self._z) < self.store.get("NAV_MC_ALT_RAD")
         elif b == LAND:

@@ -201,15 +201,15 @@ def test_nonfinite_or_absurd_sensor_values_never_reach_the_motors(bad):
 
 @pytest.mark.parametrize("name,alt", [("takeoff_1m", 1.0), ("takeoff_2m5", 2.5), ("takeoff_10m", 10.0)])
 def test_takeoff_does_not_overshoot(name, alt):
-    """NAV_TAKEOFF's climb (the navigator's MPC_TKO_SPEED ramp) with noise_low's sensors: the
-    reference never passes the take-off altitude, and the true altitude's peak stays within 3 % of
-    the climb (the issue's target; it was 15 % at 1 m when the ramp carried a velocity
-    feed-forward that stopped with the ramp)."""
+    """NAV_TAKEOFF's climb (the navigator's MPC_TKO_SPEED ramp, starting and braking at TKO_ACC,
+    with its own velocity as feed-forward) with noise_low's sensors: the reference stays within
+    0.3 % of the take-off altitude, and the true altitude's peak within 3 % of the climb (the
+    issue's target; it was 15 % at 1 m when the ramp stopped dead with its feed-forward on)."""
     sc = load_scenario(SCEN / f"{name}.toml")
     assert sc.setpoints[0].takeoff
     tr = run(sc, controller="asmc")
     ref_alt = -tr.fc["z_d"]
-    assert ref_alt.max() <= alt + 1e-9, ref_alt.max()
+    assert ref_alt.max() <= alt * 1.003, ref_alt.max()  # (the ramp's last step leaves < 2 mm)
     m = metrics.flight_metrics(sc, tr, "asmc")
     assert m["takeoff_overshoot_pct"] <= 3.0, m["takeoff_overshoot_pct"]
     assert m["settle_s"] is not None  # it did arrive

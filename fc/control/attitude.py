@@ -49,7 +49,7 @@ PARAMS = [
     ParamDef("SMC_RP_I_LIM", 40.0, 0.0, 500.0, "rad/s^2",
              "roll/pitch: the largest disturbance acceleration (torque / inertia) the integral may hold (anti-windup)"),
     ParamDef("SMC_Y_I_LIM", 3.0, 0.0, 100.0, "rad/s^2", "yaw: the largest disturbance acceleration the integral may hold"),
-    ParamDef("SMC_DO_RP_L", 500.0, 0.0, 5000.0, "rad/s^3",
+    ParamDef("SMC_DO_RP_L", 300.0, 0.0, 5000.0, "rad/s^3",
              "roll/pitch super-twisting disturbance observer on the gyro rate: bound L of the disturbance's rate of change "
              "(alpha = 1.5 sqrt(L), beta = 1.1 L; 0 = off, the paper)"),
     ParamDef("SMC_DO_Y_L", 20.0, 0.0, 5000.0, "rad/s^3", "yaw super-twisting disturbance observer: L (0 = off)"),

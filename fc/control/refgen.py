@@ -305,6 +305,8 @@ class ReferenceGenerator(Tunable):
         # lead for the feed-forward, rate limited like the carrot velocity
         lx = self._lx
         ly = self._ly
+        lx0 = lx
+        ly0 = ly
         if lx != ffx:
             d1 = ffx - lx
             lx += adt if d1 > adt else (-adt if d1 < -adt else d1)
@@ -320,12 +322,14 @@ class ReferenceGenerator(Tunable):
         k2 = 2.0 * k
         x = self._x
         vx = self._vx
-        ax = kk * (cx + lead * lx - x) - k2 * vx
+        # the lead (2/wn) v_ff + (1/wn^2) dv_ff/dt is the filter's inverse on the feed-forward: a
+        # smooth streamed trajectory (position, velocity) is tracked exactly, without lag or overshoot
+        ax = kk * (cx + lead * lx - x) - k2 * vx + (lx - lx0) / dt
         vx += ax * dt
         x += vx * dt
         y = self._y
         vy = self._vy
-        ay = kk * (cy + lead * ly - y) - k2 * vy
+        ay = kk * (cy + lead * ly - y) - k2 * vy + (ly - ly0) / dt
         vy += ay * dt
         y += vy * dt
         # settled? (no command, carrot at rest, filter converged): snap and skip from now on
@@ -398,6 +402,7 @@ class ReferenceGenerator(Tunable):
         self._cz = cz
         self._cvz = cvz
         lz = self._lz
+        lz0 = lz
         if lz != ffz:
             d1 = ffz - lz
             lz += hi if d1 > hi else (lo if d1 < lo else d1)
@@ -405,7 +410,7 @@ class ReferenceGenerator(Tunable):
         k = self._k_z
         z = self._z
         vz = self._vz
-        az = k * k * (cz + (2.0 / k) * lz - z) - 2.0 * k * vz
+        az = k * k * (cz + (2.0 / k) * lz - z) - 2.0 * k * vz + (lz - lz0) / dt
         vz += az * dt
         z += vz * dt
         if (cvz == 0.0 and lz == 0.0 and fvz == 0.0 and (not pz or cz == sz)
@@ -464,6 +469,7 @@ class ReferenceGenerator(Tunable):
         else:
             cpsi += st
         lr = self._lr
+        lr0 = lr
         if lr != ffr:
             d1 = ffr - lr
             lr += adt if d1 > adt else (-adt if d1 < -adt else d1)
@@ -471,7 +477,7 @@ class ReferenceGenerator(Tunable):
         k = self._k_yaw
         psi = self._psi
         r = self._r
-        racc = k * k * (cpsi + (2.0 / k) * lr - psi) - 2.0 * k * r
+        racc = k * k * (cpsi + (2.0 / k) * lr - psi) - 2.0 * k * r + (lr - lr0) / dt
         r += racc * dt
         psi += r * dt
         if psi > 3.0 * math.pi or psi < -3.0 * math.pi:  # re-base the yaw states together
