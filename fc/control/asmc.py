@@ -60,7 +60,7 @@ class AsmcController(Tunable):
         self.ix = self.iy = 0.0  # horizontal velocity-error integrals, m/s^2 (NED)
         self._vdx = self._vdy = 0.0  # low-passed horizontal velocity derivatives, m/s^2
         self._vx0 = self._vy0 = 0.0
-        self._azu_last = math.nan
+        self._p_last = self._q_last = self._r_last = math.nan
         self.roll_c = self.pitch_c = 0.0
         self._publish()
 
@@ -197,11 +197,12 @@ class AsmcController(Tunable):
         evy = vsy - vy
         ax = ref.ax + kv * evx + self.ix
         ay = ref.ay + kv * evy + self.iy
-        # a bit-identical accelerometer reading means the estimator is holding the last good sample
-        # over bad ones (it coasts): no new information for the derivative or the integral
-        azu = est.az_up
-        held = azu == self._azu_last
-        self._azu_last = azu
+        # bit-identical body rates mean the estimator is holding the last good IMU sample over bad
+        # ones (it coasts on it): no new information for the derivative or the integral
+        held = est.p == self._p_last and est.q == self._q_last and est.r == self._r_last
+        self._p_last = est.p
+        self._q_last = est.q
+        self._r_last = est.r
         kd = self._kd
         if kd > 0.0 and not held:  # velocity-derivative damping (PX4's MPC_XY_VEL_D_ACC, low-passed at MPC_VELD_LP)
             if dt != self._dt_d:
