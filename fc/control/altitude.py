@@ -86,7 +86,8 @@ PARAMS = [
              "no projection or dead-zone, no output filter, no identifier (the asmc_paper controller)"),
 ]
 ID_IN_AIR_M = 0.15  # m above home: the identifier starts once this high (the ground reaction is not flight)
-ID_REJECTS = 3  # consecutive gated samples that mean a jump (mass or force) and reset the covariance
+ID_REJECTS = 2  # consecutive gated updates that mean a jump (mass or force) and reset the covariance
+ID_PERIOD_S = 0.01  # s: the identifier fuses the means of this long (100 Hz, as PX4's estimator)
 ID_T0_TAU_S = 2.0  # s: the identifier's centring thrust T0 is a low-pass of the thrust with this time constant
 ID_R_TAU_S = 5.0  # s: the identifier learns its measurement variance from the innovations over this time
 ID_P_D = 0.1  # 1/s^2: prior variance (and cap) of -k_d/m, the linear vertical drag per mass
@@ -191,6 +192,8 @@ class AltitudeAsmc(Tunable):
         self._t0 = self._t_act  # the identifier's centring thrust (a slow low-pass of T), N
         self._n_rej = 0
         self._pinned = False  # the mass estimate sits on a projection bound
+        self._acc_x = self._acc_y = self._acc_v = self._acc_t = 0.0  # sums over the ID period
+        self._acc_n = 0
         self._r2_lp = self.id_r * self.id_r
         self.in_air = False
         self.id_resets = 0
@@ -266,11 +269,6 @@ class AltitudeAsmc(Tunable):
             if dt != self._dt_id:
                 self._dt_id = dt
                 self._k_lag = 1.0 - math.exp(-dt / self.motor_tau) if self.motor_tau > 0.0 else 1.0
-                self._q1 = self.id_qm * dt
-                self._q2 = self.id_qf * dt
-                self._q3 = ID_Q_D * dt
-                self._k_t0 = dt / (ID_T0_TAU_S + dt)
-                self._k_r = dt / (ID_R_TAU_S + dt)
             # (the rotor speed lags: the normalised speed n = sqrt(T / thrust_max) follows its
             # command with the motor time constant, and the thrust is thrust_max n^2)
             u_prev = self.u1
@@ -282,9 +280,25 @@ class AltitudeAsmc(Tunable):
             elif z > ID_IN_AIR_M:
                 self.in_air = True
             if free and self.in_air and a_up != self._a_last:  # (a held sample says nothing new)
-                self._identify(ta * cc, a_up + G, self._dz_prev, s, w, dt)
+                # the identifier runs on ID_PERIOD_S means: the model is linear in its regressor,
+                # so it holds exactly for the means, and the filter costs a fifth at 500 Hz
+                self._acc_x += ta * cc
+                self._acc_y += a_up
+                self._acc_v += self._dz_prev
+                self._acc_n += 1
+                self._acc_t += dt
+                if self._acc_t >= ID_PERIOD_S - 1e-9:
+                    n = self._acc_n
+                    self._identify(self._acc_x / n, self._acc_y / n + G, self._acc_v / n, s, w,
+                                   self._acc_t, n)
+                    self._acc_x = self._acc_y = self._acc_v = self._acc_t = 0.0
+                    self._acc_n = 0
+                else:
+                    self.dm_hat = 0.0
                 self.adapting = True
             else:
+                self._acc_x = self._acc_y = self._acc_v = self._acc_t = 0.0
+                self._acc_n = 0
                 self.dm_hat = 0.0
                 self.adapting = False
             self._a_last = a_up
@@ -318,7 +332,8 @@ class AltitudeAsmc(Tunable):
         self.tilt_clamped = tilt_clamped
         return u1
 
-    def _identify(self, thrust_v: float, f_up: float, v_up: float, s: float, w: float, dt: float) -> None:
+    def _identify(self, thrust_v: float, f_up: float, v_up: float, s: float, w: float, dt: float,
+                  n: int = 1) -> None:
         """One recursive least-squares (Kalman) step on the vertical dynamics
         ``a + g = (T + F - k_d v) / m`` (``f_up`` = a + g measured, ``thrust_v`` = T, cos(phi)
         cos(theta) x the thrust acting, ``v_up`` the vertical speed), in the coordinates
@@ -337,6 +352,12 @@ class AltitudeAsmc(Tunable):
         b1 = 1.0 / m_hat
         c = (t0 + self.f_hat) * b1
         b2 = self._b2
+        # (``dt`` s of ``n`` samples averaged: the least measurement variance scales with 1/n)
+        q_m = self.id_qm * dt
+        q_f = self.id_qf * dt
+        q_d = ID_Q_D * dt
+        k_r = dt / (ID_R_TAU_S + dt)
+        r2_min = self._r2 / n
         p11 = self._p11; p12 = self._p12; p13 = self._p13  # noqa: E702
         p22 = self._p22; p23 = self._p23; p33 = self._p33  # noqa: E702
         x = thrust_v - t0
@@ -351,8 +372,8 @@ class AltitudeAsmc(Tunable):
         q3 = p13 * x + p23 + p33 * v
         pp = x * q1 + q2 + v * q3
         r2 = self._r2_lp - pp  # the measurement variance, learnt from the innovations
-        if r2 < self._r2:
-            r2 = self._r2
+        if r2 < r2_min:
+            r2 = r2_min
         se = r2 + pp
         update = True
         e2 = eps * eps
@@ -375,7 +396,7 @@ class AltitudeAsmc(Tunable):
                 self.id_resets += 1
         if update:
             self._n_rej = 0
-            self._r2_lp += (e2 - self._r2_lp) * self._k_r
+            self._r2_lp += (e2 - self._r2_lp) * k_r
             k1 = q1 / se
             k2 = q2 / se
             k3 = q3 / se
@@ -383,12 +404,12 @@ class AltitudeAsmc(Tunable):
             c -= k2 * eps
             b2 -= k3 * eps
             # Kalman update, then the random walks of the parameters
-            p11 = p11 - k1 * q1 + self._q1
+            p11 = p11 - k1 * q1 + q_m
             p12 = p12 - k1 * q2
             p13 = p13 - k1 * q3
-            p22 = p22 - k2 * q2 + self._q2
+            p22 = p22 - k2 * q2 + q_f
             p23 = p23 - k2 * q3
-            p33 = p33 - k3 * q3 + self._q3
+            p33 = p33 - k3 * q3 + q_d
             if p11 > self.id_pm:  # caps at the prior (no blow-up without excitation)
                 f = math.sqrt(self.id_pm / p11)
                 p11 = self.id_pm; p12 *= f; p13 *= f  # noqa: E702
@@ -423,7 +444,7 @@ class AltitudeAsmc(Tunable):
         f_new = fm if f_new > fm else (-fm if f_new < -fm else f_new)
         b2 = ID_B2_MAX if b2 > ID_B2_MAX else (-ID_B2_MAX if b2 < -ID_B2_MAX else b2)
         # move T0 toward T: re-base the intercept and its covariance (beta' = A beta, P' = A P A^T)
-        d0 = (thrust_v - t0) * self._k_t0
+        d0 = (thrust_v - t0) * (dt / (ID_T0_TAU_S + dt))
         self._t0 = t0 + d0
         p22 += 2.0 * d0 * p12 + d0 * d0 * p11
         p12 += d0 * p11

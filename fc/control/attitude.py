@@ -30,6 +30,7 @@ from fc.params import ParamDef
 from ._tunable import TWO_PI, Tunable
 
 _rem = math.remainder
+_sqrt = math.sqrt
 TINY = 1e-30  # decaying filter states below this are set to 0 (no subnormal floats)
 
 PARAMS = [
@@ -139,6 +140,8 @@ class AttitudeSmc(Tunable):
         # the motor lag)
         self._wp = self._wq = self._wr = None
         self._p_last = self._q_last = self._r_last = math.nan
+        self._dt_do = -1.0
+        self._k_do = 0.0
         self.d_roll = self.d_pitch = self.d_yaw = 0.0
         self._txf = self._tyf = self._tzf = 0.0
         self.tx = self.ty = self.tz = 0.0
@@ -264,43 +267,71 @@ class AttitudeSmc(Tunable):
         gyroscopic terms), ``e = w_meas - w_hat``, ``w_hat' = f + d_hat + alpha |e|^(1/2) sgn e``,
         ``d_hat' = beta sgn e``: d_hat converges in finite time to any disturbance whose rate stays
         below L (Levant gains alpha = 1.5 sqrt(L), beta = 1.1 L) and is bounded by SMC_*_I_LIM."""
-        k = dt / (self.motor_tau + dt)
-        txf = self._txf = self._txf + (self.tx - self._txf) * k
-        tyf = self._tyf = self._tyf + (self.ty - self._tyf) * k
-        tzf = self._tzf = self._tzf + (self.tz - self._tzf) * k
-        if self._wp is None:
-            self._wp, self._wq, self._wr = p, q, r
         if p == self._p_last and q == self._q_last and r == self._r_last:
             # a repeated gyro sample (the estimator holds the last good one over bad samples) says
             # nothing new: integrating the model against it would wind the disturbance up
-            self._wp, self._wq, self._wr = p, q, r
+            self._wp = p
+            self._wq = q
+            self._wr = r
             return
         self._p_last = p
         self._q_last = q
         self._r_last = r
-        a = self._do_a_rp
+        if dt != self._dt_do:
+            self._dt_do = dt
+            self._k_do = dt / (self.motor_tau + dt)
+        k = self._k_do
+        txf = self._txf = self._txf + (self.tx - self._txf) * k
+        tyf = self._tyf = self._tyf + (self.ty - self._tyf) * k
+        wp = self._wp
+        if wp is None:
+            wp = self._wp = p
+            self._wq = q
+            self._wr = r
         b = self._do_b_rp
-        lim = self.ilim_rp
         if b > 0.0:
-            e = p - self._wp
-            se = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
-            rt = math.sqrt(e if e > 0.0 else -e)
-            self._wp += ((txf + (Iyy - Izz) * q * r + jo * q) / Ixx + self.d_roll + a * rt * se) * dt
-            d = self.d_roll + b * se * dt
+            a = self._do_a_rp
+            lim = self.ilim_rp
+            bdt = b * dt
+            e = p - wp
+            d = self.d_roll
+            if e > 0.0:
+                self._wp = wp + ((txf + (Iyy - Izz) * q * r + jo * q) / Ixx + d + a * _sqrt(e)) * dt
+                d += bdt
+            elif e < 0.0:
+                self._wp = wp + ((txf + (Iyy - Izz) * q * r + jo * q) / Ixx + d - a * _sqrt(-e)) * dt
+                d -= bdt
+            else:
+                self._wp = wp + ((txf + (Iyy - Izz) * q * r + jo * q) / Ixx + d) * dt
             self.d_roll = lim if d > lim else (-lim if d < -lim else d)
-            e = q - self._wq
-            se = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
-            rt = math.sqrt(e if e > 0.0 else -e)
-            self._wq += ((tyf + (Izz - Ixx) * p * r - jo * p) / Iyy + self.d_pitch + a * rt * se) * dt
-            d = self.d_pitch + b * se * dt
+            wq = self._wq
+            e = q - wq
+            d = self.d_pitch
+            f = (tyf + (Izz - Ixx) * p * r - jo * p) / Iyy + d
+            if e > 0.0:
+                self._wq = wq + (f + a * _sqrt(e)) * dt
+                d += bdt
+            elif e < 0.0:
+                self._wq = wq + (f - a * _sqrt(-e)) * dt
+                d -= bdt
+            else:
+                self._wq = wq + f * dt
             self.d_pitch = lim if d > lim else (-lim if d < -lim else d)
         b = self._do_b_y
         if b > 0.0:
+            tzf = self._tzf = self._tzf + (self.tz - self._tzf) * k
             a = self._do_a_y
             lim = self.ilim_y
-            e = r - self._wr
-            se = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
-            rt = math.sqrt(e if e > 0.0 else -e)
-            self._wr += ((tzf + (Ixx - Iyy) * p * q) / Izz + self.d_yaw + a * rt * se) * dt
-            d = self.d_yaw + b * se * dt
+            wr = self._wr
+            e = r - wr
+            d = self.d_yaw
+            f = (tzf + (Ixx - Iyy) * p * q) / Izz + d
+            if e > 0.0:
+                self._wr = wr + (f + a * _sqrt(e)) * dt
+                d += b * dt
+            elif e < 0.0:
+                self._wr = wr + (f - a * _sqrt(-e)) * dt
+                d -= b * dt
+            else:
+                self._wr = wr + f * dt
             self.d_yaw = lim if d > lim else (-lim if d < -lim else d)
