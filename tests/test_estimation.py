@@ -490,6 +490,32 @@ def test_non_finite_inputs_never_reach_the_outputs():
     assert mx["z"] < 0.05
 
 
+def test_rejected_gyro_samples_hold_the_rates_bit_identical():
+    """Over rejected gyro samples the estimator holds the last good one and does not learn the
+    bias from it: the rates stay bit-identical, the controllers' signal that nothing is new (their
+    disturbance observers and integrals pause on it)."""
+    held = []
+    state = {"bad_from": 4.0}  # (not yawing: the bias is learnt below the spin limit only)
+
+    def hook(t, s, gps, w):
+        if t >= state["bad_from"]:
+            s.ax = math.nan
+            s.gy = math.inf
+
+    est, _ = make()
+    orig_update = est.update
+
+    def update(s, dt, w, m):
+        e = orig_update(s, dt, w, m)
+        if e.time_us * 1e-6 >= state["bad_from"] + 0.01:
+            held.append((e.p, e.q, e.r))
+        return e
+
+    est.update = update  # type: ignore[method-assign]
+    fly(Truth(T=4.5, noise=True, seed=3), est, hook=hook)
+    assert len(held) > 50 and len(set(held)) == 1
+
+
 def test_nan_mass_and_model_mode():
     est, _ = make({"STO_Z_MODE": 1.0})
     tr = Truth(T=6.0, noise=False)

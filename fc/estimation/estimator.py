@@ -534,7 +534,9 @@ class Estimator:
                 self.rejected += 1
         bx = self._bx; by = self._by; bz = self._bz  # noqa: E702
         wx = gx - bx; wy = gy - by; wz = gz - bz  # noqa: E702
-        if (cx != 0.0 or cy != 0.0 or cz != 0.0) and wx * wx + wy * wy + wz * wz < _SPIN2:
+        # the bias is learnt on fresh gyro samples only: over a held one the rates stay bit-identical,
+        # which tells the controllers' disturbance observers and integrals that nothing is new
+        if gyro_ok and (cx != 0.0 or cy != 0.0 or cz != 0.0) and wx * wx + wy * wy + wz * wz < _SPIN2:
             kb = self._w_bias * dt
             bm = self._bias_max
             bx -= cx * kb; by -= cy * kb; bz -= cz * kb  # noqa: E702
