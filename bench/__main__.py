@@ -17,29 +17,46 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from bench import metrics
+from bench import metrics, targets
+from fc.control import CONTROLLERS as CONTROLLER_PRESETS
 from sim_bridge.inprocess import run
 from sim_bridge.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
-SCENARIOS = ("paper_tracking", "mass_change", "noise_low", "noise_high", "disturbance")
-COLUMNS = ("alt_rmse_m", "att_rmse_deg", "settle_s", "dip_m", "mass_t2pct_s", "mass_err_pct", "u1_tv")
+SCENARIOS = ("paper_tracking", "mass_change", "noise_low", "noise_high", "disturbance", "wind_steady",
+             "gusts", "motor_weak", "cg_offset", "model_mismatch", "sensor_delay", "takeoff_1m",
+             "takeoff_2m5", "takeoff_10m")
+CONTROLLERS = tuple(CONTROLLER_PRESETS)  # asmc, (asmc_paper,) pid, px4_hte: same inputs, same guesses
+COLUMNS = metrics.KEYS
+# The baselines as tuned by the same procedure as the ASMC's new parts (docs/BENCHMARKS.md, "Tuning"):
+# a grid over the parameters that handle the mass / hover thrust and the attitude disturbances, on
+# mass_change, disturbance, noise_low (and motor_weak, cg_offset for the attitude), within PX4's
+# parameter ranges, keeping the value with the smallest mass-change dip and disturbance tilt that
+# does not raise noise_low's u1_tv. The ASMC's results are its defaults. PX4's defaults are the
+# parameters' own defaults (fc/control/pid.py, fc/estimation/hover_thrust.py).
+TUNING: dict[str, dict[str, float]] = {
+    "pid": {"MPC_Z_VEL_I_ACC": 3.0, "MC_ROLLRATE_I": 0.8, "MC_PITCHRATE_I": 0.8},
+    "px4_hte": {"MPC_Z_VEL_I_ACC": 3.0, "MC_ROLLRATE_I": 0.8, "MC_PITCHRATE_I": 0.8, "HTE_HT_NOISE": 0.3},
+}
 
 
-def quality(names: list[str], params: dict | None = None, seed: int | None = None) -> dict:
-    """``params``: fc parameters for both controllers; ``seed``: every scenario's noise seed."""
+def quality(names: list[str], controllers: tuple[str, ...] = CONTROLLERS, tuned: bool = True,
+            params: dict | None = None, seed: int | None = None) -> dict:
+    """Every controller on every scenario: the same scenario file (seed, sensors, events, initial
+    mass guess) for each; metrics from ground truth. ``tuned``: the baselines with TUNING (else
+    with PX4's defaults); ``params``: fc parameters for every controller (on top); ``seed``: every
+    scenario's noise seed."""
     out: dict = {}
     for name in names:
         sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
         if seed is not None:
             sc = replace(sc, seed=seed)
-        mass_ev, force_ev, sp_t = metrics.scenario_events(sc)
         row = {}
-        for ctrl in ("asmc", "pid"):
-            tr = run(sc, controller=ctrl, name=name, params=params)
-            row[ctrl] = metrics.compute(tr.fc, tr.truth, mass_ev, force_ev, sp_t,
-                                        has_mass_estimate=(ctrl == "asmc"),
-                                        takeoff_alt_m=metrics.takeoff_altitude(sc))
+        for ctrl in controllers:
+            p = {**(TUNING.get(ctrl, {}) if tuned else {}), **(params or {})}
+            tr = run(sc, controller=ctrl, name=name, params=p or None)
+            row[ctrl] = metrics.flight_metrics(sc, tr, ctrl)
+            row[ctrl]["failsafe_names"] = sorted({n for _, n in tr.failsafes})
         out[name] = row
     return out
 
@@ -66,20 +83,31 @@ def mavsdk_latency(repeat: int) -> dict:
         return {"error": f"mavsdk latency run failed: {type(exc).__name__}"}
 
 
-def fmt(v) -> str:
+def fmt(v, lower_bound: bool = False) -> str:
     if v is None:
         return "-"
-    return f"{v:.3f}" if abs(v) < 100 else f"{v:.0f}"
+    if isinstance(v, list):
+        return ",".join(v) if v else "-"
+    s = f"{v:.3f}" if abs(v) < 100 else f"{v:.0f}"
+    return (">" + s) if lower_bound else s
+
+
+def _cell(m: dict, c: str) -> str:
+    return fmt(m.get(c), c in m.get("not_reached", ()))
 
 
 def print_table(results: dict) -> None:
-    head = f"{'scenario':<15} {'ctrl':<5} " + " ".join(f"{c:>13}" for c in COLUMNS)
-    print(head)
-    print("-" * len(head))
+    cols = COLUMNS
+    w = max(len(c) for c in cols)
     for name, row in results["scenarios"].items():
-        for ctrl in ("asmc", "pid"):
-            m = row[ctrl]
-            print(f"{name:<15} {ctrl:<5} " + " ".join(f"{fmt(m[c]):>13}" for c in COLUMNS))
+        ctrls = list(row)
+        print(f"{name}")
+        print("  " + f"{'':<{w}} " + " ".join(f"{c:>10}" for c in ctrls))
+        for c in cols:
+            print("  " + f"{c:<{w}} " + " ".join(f"{_cell(row[k], c):>10}" for k in ctrls))
+    print()
+    for line in targets.report(results):
+        print(line)
     print()
     for section in ("loop", "gcs"):
         for k, v in results.get(section, {}).items():
@@ -87,16 +115,21 @@ def print_table(results: dict) -> None:
 
 
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+TBEGIN, TEND = "<!-- targets:begin -->", "<!-- targets:end -->"
 
 
 def markdown(results: dict) -> str:
     meta = results.get("meta", {})
     lines = [f"Generated by `make bench` (`python -m bench`) on {meta.get('date', '?')}, "
-             f"Python {meta.get('python', '?')}, {meta.get('wall_s', '?')} s.", "",
+             f"Python {meta.get('python', '?')}, {meta.get('wall_s', '?')} s. "
+             "`>x`: the band was not reached before the segment ended (x is its length). Baselines "
+             + ("with PX4's default parameters." if not results.get("tuning") else
+                "tuned: " + "; ".join(f"{c} " + ", ".join(f"{k} {v:g}" for k, v in p.items())
+                                      for c, p in results["tuning"].items()) + "."), "",
              "| scenario | ctrl | " + " | ".join(COLUMNS) + " |", "|---|---|" + "---|" * len(COLUMNS)]
     for name, row in results["scenarios"].items():
-        for ctrl in ("asmc", "pid"):
-            lines.append(f"| {name} | {ctrl} | " + " | ".join(fmt(row[ctrl][c]) for c in COLUMNS) + " |")
+        for ctrl, m in row.items():
+            lines.append(f"| {name} | {ctrl} | " + " | ".join(_cell(m, c) for c in COLUMNS) + " |")
     for section in ("loop", "gcs"):
         vals = results.get(section, {})
         if vals:
@@ -105,19 +138,31 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
+def _splice(text: str, begin: str, end: str, body: str) -> str:
+    if begin not in text or end not in text:
+        text += f"\n{begin}\n{end}\n"
+    a, b = text.index(begin) + len(begin), text.index(end)
+    return text[:a] + "\n" + body + "\n" + text[b:]
+
+
 def write_doc(path: Path, results: dict) -> None:
+    """Rewrite the generated parts of docs/BENCHMARKS.md from this run: the tables, and the
+    target-by-target verdicts (bench/targets.py) that the hand-written prose refers to."""
     text = path.read_text() if path.exists() else f"# Benchmarks\n\n{BEGIN}\n{END}\n"
-    if BEGIN not in text or END not in text:
-        text += f"\n{BEGIN}\n{END}\n"
-    a, b = text.index(BEGIN) + len(BEGIN), text.index(END)
-    path.write_text(text[:a] + "\n" + markdown(results) + "\n" + text[b:])
+    text = _splice(text, BEGIN, END, markdown(results))
+    text = _splice(text, TBEGIN, TEND, "\n".join(targets.report(results, markdown=True)))
+    path.write_text(text)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", default=None, help="scenario names (default: all)")
+    ap.add_argument("--controllers", nargs="*", default=None,
+                    help=f"controller names (default: all: {', '.join(CONTROLLERS)})")
     ap.add_argument("--repeat", type=int, default=3, help="speed runs to take the median of")
     ap.add_argument("--no-sitl", action="store_true", help="skip the two-process SITL figures")
+    ap.add_argument("--px4-defaults", action="store_true",
+                    help="fly the baselines with PX4's default parameters instead of the bench's tuning")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results.json"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "BENCHMARKS.md"),
                     help="rewrite the generated tables of this file from this run ('' to skip)")
@@ -133,7 +178,16 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     names = args.only or list(SCENARIOS)
     t0 = time.time()
-    results = {"scenarios": quality(names, params, args.seed), "loop": {}}
+    ctrls = tuple(args.controllers) if args.controllers else CONTROLLERS
+    for c in ctrls:
+        if c not in CONTROLLER_PRESETS:
+            ap.error(f"unknown controller {c!r} (known: {', '.join(CONTROLLER_PRESETS)})")
+    for n in names:
+        if not (ROOT / "scenarios" / f"{n}.toml").exists():
+            ap.error(f"unknown scenario {n!r} (known: {', '.join(SCENARIOS)})")
+    results = {"scenarios": quality(names, ctrls, tuned=not args.px4_defaults, params=params, seed=args.seed),
+               "loop": {},
+               "tuning": {} if args.px4_defaults else {c: TUNING[c] for c in ctrls if c in TUNING}}
     loop = results["loop"]
     loop["inprocess_steps_per_s"] = round(inprocess_speed(args.repeat))
     if not args.no_sitl:

@@ -136,6 +136,24 @@ def _est_finite(e: StateEstimate) -> bool:
     return v - v == 0.0
 
 
+FENCE_CLEAR_US = 1_000_000  # a breach is over after this long back inside (us of simulated time)
+
+
+def braking_stop(e: StateEstimate, acc_m_s2: float, jerk_m_s3: float) -> tuple[float, float, float]:
+    """Where the reference chain (fc/control/refgen.py) brings a vehicle moving at ``e``'s
+    horizontal velocity v to rest when told to stop: its carrot, v 2/wn ahead of a vehicle at
+    steady speed (the smoothing filter's lag, wn = e J / (2 a)), brakes at a over v^2 / (2 a).
+    Local NED, m, along the velocity; the altitude kept. (PX4: Navigator::calculate_breaking_stop,
+    from MPC_ACC_HOR and MPC_JERK_AUTO.)"""
+    vx, vy = e.vx, e.vy
+    v = math.hypot(vx, vy)
+    if not (v > 1e-3 and acc_m_s2 > 0.0 and jerk_m_s3 > 0.0 and math.isfinite(v)):
+        return e.x, e.y, e.z
+    wn = math.e * jerk_m_s3 / (2.0 * acc_m_s2)
+    k = v / (2.0 * acc_m_s2) + 2.0 / wn  # d / v, s
+    return e.x + vx * k, e.y + vy * k, e.z
+
+
 class Commander:
     def __init__(self, store, core: VehicleCore, mission: M.MissionStore | None = None):
         self.store = store
@@ -167,6 +185,8 @@ class Commander:
         self._takeoff_rel = math.nan  # m above home of a take-off asked for while disarmed
         self._fence_due_us = 0
         self._breach = ""  # the geofence breach being handled ('' inside)
+        self._safe_stop: tuple[float, float, float] | None = None  # the last stop point inside the fence
+        self._inside_since_us: int | None = None  # back inside after a breach since (simulated us)
         self._last_gcs_hb_us: int | None = None
         self._dl_lost = False
         self._takeoff_target = math.nan
@@ -521,7 +541,9 @@ class Commander:
         f = self.frame
         return f.alt0 if f is not None else None
 
-    def land(self, now_us: int | None = None, from_mode: bool = False) -> tuple[int, str]:
+    def land(self, now_us: int | None = None, from_mode: bool = False,
+             stop: tuple[float, float, float] | None = None) -> tuple[int, str]:
+        """LAND (at ``stop``, local NED m, default the braking stop point :meth:`_stop_point`)."""
         if not self.armed:
             if from_mode:  # selecting LAND while disarmed is harmless (PX4 allows it)
                 self._set_mode("LAND")
@@ -532,11 +554,14 @@ class Commander:
         self.runner.stop()
         self._set_mode("LAND")
         if self.in_air:
-            self.nav.land(self.latest_estimate())
+            e = self.latest_estimate()
+            sx, sy, _sz = stop or self._stop_point(e)  # (PX4's Land: at the braking stop point)
+            self.nav.land(e, sx, sy)
         return ACCEPTED, ""
 
-    def rtl(self, now_us: int | None = None) -> tuple[int, str]:
-        """Return to the closest of home and the rally points (PX4's RTL_TYPE 0: fc/rtl.py)."""
+    def rtl(self, now_us: int | None = None, stop: tuple[float, float, float] | None = None) -> tuple[int, str]:
+        """Return to the closest of home and the rally points (PX4's RTL_TYPE 0: fc/rtl.py),
+        starting from ``stop`` (local NED m, default the braking stop point :meth:`_stop_point`)."""
         if self.fs.blind is not None:
             return self._deny("RTL", "blind landing in progress (no sensor data)")
         if not self.armed or not self.in_air:
@@ -549,7 +574,8 @@ class Commander:
         self._set_mode("RTL")
         e = self.latest_estimate()
         dest = self._rtl_destination(e)
-        self.event(SEV_INFO, self.return_.start(e, dest, climb=not self.fs.no_climb))
+        self.event(SEV_INFO, self.return_.start(e, dest, climb=not self.fs.no_climb,
+                                            stop=stop or self._stop_point(e)))
         return ACCEPTED, ""
 
     def _rtl_destination(self, e: StateEstimate) -> tuple[float, float, float]:
@@ -848,8 +874,19 @@ class Commander:
         return t >= 0 and (now_us - t) <= self.store.get("COM_OF_LOSS_T") * 1e6
 
     def _stop_point(self, e: StateEstimate) -> tuple[float, float, float]:
-        """Where to hold when switching to HOLD: the current position (PX4 brakes, then holds)."""
-        return e.x, e.y, e.z
+        """Where to hold when switching to HOLD (and where LAND and RTL start): where the vehicle
+        comes to rest braking, at the current altitude; local NED, m. The reference chain's own
+        rest point (ControllerStatus.rest_x / rest_y, exact for this fc's reference) when it
+        runs, else :func:`braking_stop` from the estimate's velocity. Holding the current position
+        instead pulls a moving vehicle back over the distance it takes to stop (2.6 m from 3.8 m/s)."""
+        st = self.core.controller_status()
+        x, y = st.rest_x, st.rest_y
+        if x - x == 0.0 and y - y == 0.0:
+            return x, y, e.z
+        store = self.store  # (a store without the reference's parameters: the estimate's position)
+        if "MPC_ACC_HOR" not in store or "MPC_JERK_AUTO" not in store:
+            return e.x, e.y, e.z
+        return braking_stop(e, store.get("MPC_ACC_HOR"), store.get("MPC_JERK_AUTO"))
 
     def _set_home(self, e: StateEstimate) -> None:
         frame = self.frame
@@ -949,11 +986,25 @@ class Commander:
             return
         self._fence_due_us = now_us + int(FENCE_CHECK_S * 1e6)
         why = self.fence_violation(est.x, est.y, est.z)
+        if not why and self.store.get("GF_PREDICT"):
+            # PX4's GF_PREDICT: a breach is declared as soon as the point the vehicle would stop
+            # at is outside; GF_ACTION's HOLD then holds the last stop point found inside
+            stop = self._stop_point(est)
+            why = self.fence_violation(*stop)
+            if why:
+                why = f"predicted: {why}"
+            else:
+                self._safe_stop = stop
         if not why:
             if self._breach:
-                self._breach = ""
-                self.event(SEV_INFO, "Geofence: back inside")
+                if self._inside_since_us is None:
+                    self._inside_since_us = now_us
+                elif now_us - self._inside_since_us >= FENCE_CLEAR_US:  # (no warning per noise crossing)
+                    if not self._breach.startswith("predicted"):
+                        self.event(SEV_INFO, "Geofence: back inside")
+                    self._breach = ""
             return
+        self._inside_since_us = None
         if self._breach:
             return
         self._breach = why
@@ -963,15 +1014,17 @@ class Commander:
         what = {GF_HOLD: "HOLD", GF_RETURN: "RTL", GF_TERMINATE: "LAND (no flight termination here)",
                 GF_LAND: "LAND"}.get(act, "warning")
         self.event(SEV_CRITICAL, f"Geofence breached ({why}): {what}")
+        # a predicted breach stops at the last stop point found inside (this one is outside)
+        stop = self._safe_stop if why.startswith("predicted") and self._safe_stop else self._stop_point(est)
         if act == GF_HOLD:
             self.runner.stop()
             self._set_mode("HOLD", announce=False)
-            self.nav.hold(est, *self._stop_point(est))
+            self.nav.hold(est, *stop)
         elif act == GF_RETURN:
-            if self.rtl()[0] != ACCEPTED:
-                self.land()
+            if self.rtl(stop=stop)[0] != ACCEPTED:
+                self.land(stop=stop)
         elif act in (GF_TERMINATE, GF_LAND):
-            self.land()
+            self.land(stop=stop)
 
     # --- the step -------------------------------------------------------------------------------
     PERIOD_US = 4000  # the commander and navigator run at 250 Hz of simulated time (at most)
@@ -1125,7 +1178,7 @@ class Commander:
         wrong yardstick (0.636 kg against 0.486 kg kept a softly tuned ASMC above the threshold
         on the ground)."""
         st = self.core.controller_status()
-        return st.thrust_n / self._hover_thrust(st.mass_hat)
+        return st.thrust_n / self._hover_thrust(st)
 
     def _failsafes(self, now_us: int, est: StateEstimate, dt: float) -> None:
         """The failsafes that land or hold (fc/failsafe.py); only in the air."""
@@ -1209,14 +1262,11 @@ class Commander:
         commands switch from step to step, the rotors low-pass them)."""
         return AttitudeDR(self.vehicle, *self.fs.good, torque=self.core.estimator_status().torque_lagged)
 
-    def _hover_thrust(self, m: float | None = None) -> float:
-        """N: hover thrust of the controller's mass estimate (``m``, kg, when given), else of the
+    def _hover_thrust(self, st: ControllerStatus | None = None) -> float:
+        """N: the controller's hover thrust (ControllerStatus.hover_thrust_n), else that of the
         airframe's nominal mass."""
-        if m is None:
-            m = self.core.controller_status().mass_hat
-        if not 0.0 < m < math.inf:
-            m = self.vehicle.mass
-        return m * G
+        h = (st or self.core.controller_status()).hover_thrust_n
+        return h if 0.0 < h < math.inf else self.vehicle.mass * G
 
     def _set_override(self, thrust_n: float) -> None:
         self.control_mode.blind_thrust_n = thrust_n

@@ -165,9 +165,11 @@ class FlightCore:
         st.demand_n = self._blind_demand if self._blind else ctrl.wrench.thrust
         st.thrust_cut = chain.mixer.thrust_cut
         st.mass_hat = ctrl.mass_hat
+        st.hover_thrust_n = ctrl.hover_thrust_n
         st.has_mass_estimate = ctrl.has_mass_estimate
         st.saturated = chain.saturated
-        st.flying = chain.flying
+        st.flying = f = chain.flying
+        st.rest_x, st.rest_y = chain.refgen.rest_point_xy() if f else (math.nan, math.nan)
         return st
 
     def control(self, sp: Setpoint, mode: ControlMode) -> ActuatorCommand:

@@ -138,7 +138,7 @@ class Daemon:
             self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core, sysid=cfg.sysid,
                                  on_text=self._log_text if self.logger is not None else None,
                                  comm_errors=self._hil_errors)
-            self.link = hil.open_fc_link(cfg.sim)
+            self.link = hil.open_fc_link(cfg.sim, cfg.sysid)
         except BaseException:
             self._close_io()
             raise

@@ -95,6 +95,11 @@ PARAMS: list[ParamDef] = [
              "1 warning, 2 HOLD, 3 RTL, 4 terminate (here: LAND; no flight termination in this SITL), 5 LAND",
              type="INT32", values=((0, "None"), (1, "Warning"), (2, "Hold mode"), (3, "Return mode"),
                                    (4, "Terminate (LAND here)"), (5, "Land mode"))),
+    ParamDef("GF_PREDICT", 1, 0, 1, "",
+             "Geofence breach predicted from the braking stop point (where the vehicle would come to rest from "
+             "its velocity at MPC_ACC_HOR, MPC_JERK_AUTO), so that GF_ACTION acts before the fence is crossed "
+             "(PX4 default 1)",
+             type="INT32", values=((0, "Disabled"), (1, "Enabled"))),
     ParamDef("GF_MAX_VER_DIST", 30.0, 0.0, 10000.0, "m",
              "Altitude above home: targets above are refused (commands, mission items) or clamped to "
              "it (offboard setpoints); 0 = no limit (PX4 default 0)"),

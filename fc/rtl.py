@@ -32,25 +32,30 @@ class ReturnToLaunch:
     def landing(self) -> bool:
         return self.phase == LAND
 
-    def start(self, est: StateEstimate, dest: tuple[float, float, float], climb: bool = True) -> str:
-        """Begin at the current state; returns the STATUSTEXT that announces it."""
+    def start(self, est: StateEstimate, dest: tuple[float, float, float], climb: bool = True,
+              stop: tuple[float, float, float] | None = None) -> str:
+        """Begin at the current state; ``stop``: where the vehicle comes to rest braking (local
+        NED, m; default where it is), the point the climb and the return leg start from, so that
+        a vehicle moving away is not pulled back to where RTL was commanded. Returns the
+        STATUSTEXT that announces it."""
         get = self.store.get
         dx, dy, dz = dest
         self.dest = dest
         self.z_return = min(est.z, dz - get("RTL_RETURN_ALT")) if climb else est.z
         self.z_descend = max(self.z_return, dz - get("RTL_DESCEND_ALT"))
         nav = self.nav
+        sx, sy = (stop[0], stop[1]) if stop is not None else (est.x, est.y)
         if est.z - self.z_return > get("NAV_MC_ALT_RAD"):
             self.phase = CLIMB
-            nav.goto(est, est.x, est.y, self.z_return)
+            nav.goto(est, sx, sy, self.z_return)
         else:
-            self._start_return(est)
+            self._start_return(est, (sx, sy, est.z))
         return (f"RTL: start return at {dz - self.z_return:.0f} m ({dz - self.z_return:.1f} m above "
                 f"destination)")
 
-    def _start_return(self, est: StateEstimate) -> None:
+    def _start_return(self, est: StateEstimate, start: tuple[float, float, float] | None = None) -> None:
         self.phase = RETURN
-        self.nav.goto(est, self.dest[0], self.dest[1], self.z_return)
+        self.nav.goto(est, self.dest[0], self.dest[1], self.z_return, start=start)
 
     def stop(self) -> None:
         self.phase = IDLE

@@ -73,6 +73,7 @@ class KinematicCore:
         st = self._ctl
         st.thrust_n = st.demand_n = self.wrench.thrust
         st.mass_hat = self.mass_hat
+        st.hover_thrust_n = self.true_mass * G
         return st
 
     def estimator_status(self) -> EstimatorStatus:

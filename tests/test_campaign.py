@@ -176,7 +176,7 @@ def test_judge():
     assert judge(_fc(), _truth(vz_touch=2.0), env, 100, "", [], True, True)["failure"] == "crash:impact"
     assert judge(_fc(xoff=3.0), _truth(), env, 100, "", [], True, True)["failure"] == "envelope:xy"
     r = judge(_fc(), _truth(), env, 100, "", ["mass_pinned"], True, True)
-    assert not r["success"] and r["failure"] == "failsafe:mass_pinned" and r["failsafes"] == "mass_pinned"
+    assert not r["success"] and r["failure"] == "failsafe:mass_pinned" and r["failsafe_names"] == "mass_pinned"
     assert judge(_fc(flying=False), _truth(), env, 100, "", [], False, False)["failure"] == "no_takeoff"
     assert judge(_fc(), _truth(), env, 100, "", [], True, False)["failure"] == "no_landing"
 

@@ -44,7 +44,9 @@ map = ["vehicle.mass", "noise.accel"]
 bins = 3
 worst = 1
 """
-METRICS = ("alt_rmse_m", "att_rmse_deg", "settle_s", "dip_m", "mass_t2pct_s", "mass_err_pct", "u1_tv")
+METRICS = ("alt_rmse_m", "att_rmse_deg", "xy_offset_m", "xy_max_m", "tilt_max_deg", "tilt_recover_s", "settle_s",
+           "takeoff_overshoot_pct", "dip_m", "mass_t2pct_takeoff_s", "mass_t2pct_change_s", "mass_err_pct",
+           "mass_err_force_pct", "u1_tv", "failsafes")  # bench.metrics.KEYS, written out: SPEC's columns
 COLUMNS = ["vehicle.mass", "noise.accel", "fc.airframe.Ixx", "flight", "seed", "controller", *METRICS, "success"]
 
 
@@ -94,7 +96,10 @@ def test_embedded_campaign_outputs(reference, spec_file):
         a, b = rows[2 * f], rows[2 * f + 1]
         assert a["seed"] == b["seed"] and a["vehicle.mass"] == b["vehicle.mass"] and a["noise.accel"] == b["noise.accel"]
     assert all(r["success"] for r in rows), rows
-    assert all(r["alt_rmse_m"] is not None and r["alt_rmse_m"] < 0.2 for r in rows)
+    assert all(r["alt_rmse_m"] is not None for r in rows)
+    # the ASMC learns the sampled mass (guess 0.34 kg against 0.40-0.60 kg); the plain PID, with
+    # the same guess as its hover feed-forward and only its integrator, is still catching up
+    assert all(r["alt_rmse_m"] < 0.05 for r in rows if r["controller"] == "asmc"), rows
     assert all(r["mass_err_pct"] is None for r in rows if r["controller"] == "pid")  # no mass estimate
     summ = json.loads((reference / "summary.json").read_text())
     assert set(summ) == {"controllers"} and set(summ["controllers"]) == {"asmc", "pid"}

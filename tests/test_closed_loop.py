@@ -27,6 +27,88 @@ def mass_change():
     return sc, run(sc, controller="asmc")
 
 
+_FLIGHTS: dict = {}
+
+
+def flight(name: str, ctrl: str = "asmc"):
+    """(scenario, trace, metrics) of one bench flight, flown once per test session: the full stack
+    (plant, sensors, estimator, controller) on a bundled scenario, the baselines with the bench's
+    tuning (bench/__main__.py TUNING), metrics from ground truth (bench/metrics.py)."""
+    from bench.__main__ import TUNING
+    key = (name, ctrl)
+    if key not in _FLIGHTS:
+        sc = load_scenario(SCEN / f"{name}.toml")
+        tr = run(sc, controller=ctrl, params=TUNING.get(ctrl))
+        _FLIGHTS[key] = (sc, tr, metrics.flight_metrics(sc, tr, ctrl))
+    return _FLIGHTS[key]
+
+
+# ---- the issue's targets, asserted as they are stated (docs/BENCHMARKS.md, bench/targets.py) ----
+def test_target_mass_change_dip_and_time_to_2pct():
+    """mass_change: ASMC dip at most 0.12 m and at most half the px4_hte dip; m_hat within 2 % at
+    most 1.5 s after each change; the px4_hte baseline's own hover thrust within 2 % in 3 s."""
+    m = flight("mass_change")[2]
+    b = flight("mass_change", "px4_hte")[2]
+    assert m["dip_m"] <= 0.12 and m["dip_m"] <= 0.5 * b["dip_m"], (m["dip_m"], b["dip_m"])
+    assert "mass_t2pct_change_s" not in m["not_reached"] and m["mass_t2pct_change_s"] <= 1.5, m
+    assert "mass_t2pct_change_s" not in b["not_reached"] and b["mass_t2pct_change_s"] <= 3.0, b
+
+
+def test_target_disturbance_force_is_not_learnt_as_mass():
+    """disturbance (2 N down for 0.5 s): m_hat error under 5 % throughout the force; dip no worse
+    than px4_hte's."""
+    m = flight("disturbance")[2]
+    b = flight("disturbance", "px4_hte")[2]
+    assert m["mass_err_force_pct"] is not None and m["mass_err_force_pct"] < 5.0, m
+    assert m["dip_m"] <= b["dip_m"], (m["dip_m"], b["dip_m"])
+
+
+@pytest.mark.parametrize("name", ["wind_steady", "motor_weak"])
+def test_target_wind_and_weak_motor_rejected(name):
+    """A steady 4 m/s wind and a motor at 70 %: mean horizontal offset at most 5 cm, worst 0.5 m,
+    tilt back within 2 deg of its trim in at most 3 s; no failsafe."""
+    m = flight(name)[2]
+    assert m["xy_offset_m"] <= 0.05 and m["xy_max_m"] <= 0.5, m
+    assert m["tilt_recover_s"] is not None and m["tilt_recover_s"] <= 3.0, m
+    assert "tilt_recover_s" not in m["not_reached"] and m["failsafes"] == 0
+
+
+def test_target_noise_low_rmse_and_chattering():
+    """noise_low: altitude RMSE at most 1 cm; u1_tv below both baselines'."""
+    m = flight("noise_low")[2]
+    assert m["alt_rmse_m"] <= 0.01, m
+    for base in ("pid", "px4_hte"):
+        assert m["u1_tv"] < flight("noise_low", base)[2]["u1_tv"], base
+
+
+def test_target_cg_offset_no_worse_than_px4_hte():
+    """cg_offset (1.8 cm, the fc not told): horizontal offset no worse than px4_hte's, and no
+    failsafe (the bench checks model_mismatch, sensor_delay and gusts alike)."""
+    m = flight("cg_offset")[2]
+    b = flight("cg_offset", "px4_hte")[2]
+    assert m["failsafes"] == 0
+    assert m["xy_offset_m"] <= b["xy_offset_m"], (m["xy_offset_m"], b["xy_offset_m"])
+
+
+@pytest.mark.xfail(strict=True, reason="target not met (docs/BENCHMARKS.md): on the full flight stack the "
+                   "ASMC's cg_offset altitude RMSE is 0.58 cm against px4_hte's 0.51 cm")
+def test_target_cg_offset_altitude_no_worse_than_px4_hte():
+    m = flight("cg_offset")[2]
+    b = flight("cg_offset", "px4_hte")[2]
+    assert m["alt_rmse_m"] <= b["alt_rmse_m"], (m["alt_rmse_m"], b["alt_rmse_m"])
+
+
+def test_paper_configuration_flies_and_its_observer_stays_above_ground():
+    """asmc_paper (eq. 17, 20, 23 as written) flies mass_change: before the fix its eq.-23 observer
+    integrated a free fall on the ground (-2.4 m) and fired the divergence failsafe."""
+    sc, tr, m = flight("mass_change", "asmc_paper")
+    assert m["failsafes"] == 0
+    armed = tr.fc["armed"] > 0.5
+    assert np.min(-tr.fc["z"][armed]) > -0.05  # the estimate never sinks into the ground
+    assert m["alt_rmse_m"] < 0.03 and m["dip_m"] < 0.3, m
+    assert "mass_t2pct_change_s" not in m["not_reached"], m
+
+
 def _at(trace, t):
     return int(np.searchsorted(trace.fc["t"], t))
 
@@ -122,3 +204,37 @@ def test_nonfinite_or_absurd_sensor_values_never_reach_the_motors(bad):
         assert all(math.isfinite(u) and 0.0 <= u <= 1.0 for u in cmd.u), (k, cmd.u)
         sample = world.step(cmd.u, 0.0)
     assert abs(-world.truth.z - 1.0) < 0.2, "the vehicle did not keep flying through poisoned samples"
+
+
+@pytest.mark.parametrize("name,alt", [("takeoff_1m", 1.0), ("takeoff_2m5", 2.5), ("takeoff_10m", 10.0)])
+def test_takeoff_does_not_overshoot(name, alt):
+    """NAV_TAKEOFF's climb (the navigator's MPC_TKO_SPEED ramp, starting and braking at TKO_ACC,
+    with its own velocity as feed-forward) with noise_low's sensors: the reference stays within
+    0.3 % of the take-off altitude, and the true altitude's peak within 3 % of the climb (the
+    issue's target; it was 15 % at 1 m when the ramp stopped dead with its feed-forward on)."""
+    sc = load_scenario(SCEN / f"{name}.toml")
+    assert sc.setpoints[0].takeoff
+    tr = run(sc, controller="asmc")
+    ref_alt = -tr.fc["z_d"]
+    assert ref_alt.max() <= alt * 1.003, ref_alt.max()  # (the ramp's last step leaves < 2 mm)
+    m = metrics.flight_metrics(sc, tr, "asmc")
+    assert m["takeoff_overshoot_pct"] <= 3.0, m["takeoff_overshoot_pct"]
+    assert m["settle_s"] is not None  # it did arrive
+
+
+@pytest.mark.parametrize("mode", ["offboard", "takeoff"])
+def test_heavier_than_guessed_vehicle_lifts_off(mode):
+    """A vehicle 75 % heavier than ASMC_M0 (0.60 kg against 0.34 kg: the first U1 is below its
+    weight) lifts off and holds the commanded 1 m by ground truth, in OFFBOARD and by NAV_TAKEOFF:
+    the gradient law may raise m_hat on the ground (fc/control/altitude.py, ground spool-up); with
+    the identifier waiting for ID_IN_AIR_M alone it sat on the ground for ever."""
+    from sim_bridge.scenario import parse_scenario
+
+    sp = {"t": 1.0, "z": -1.0, **({"takeoff": True} if mode == "takeoff" else {"x": 0.0, "y": 0.0})}
+    sc = parse_scenario({"duration": 8.0, "seed": 3, "vehicle": {"mass": 0.60}, "fc": {"mass_guess": 0.34},
+                         "setpoint": [sp]})
+    tr = run(sc, controller="asmc")
+    z_true = -tr.truth["z"]
+    late = tr.truth["t"] > 6.0
+    assert np.all(np.abs(z_true[late] - 1.0) < 0.05), (z_true[late].min(), z_true[late].max())
+    assert abs(tr.fc["m_hat"][-1] - 0.60) < 0.03 * 0.60, tr.fc["m_hat"][-1]

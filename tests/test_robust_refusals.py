@@ -142,7 +142,8 @@ def test_setpoint_outside_the_envelope_is_clamped_and_said(bench):
     h = c.home
     assert c.offboard_setpoint(c.now_us, 1, 2552, h.x + 500.0, h.y, h.z - 100.0, 0, 0, 0, 0, 0)
     ob = c.nav.offboard
-    assert math.hypot(ob.x - h.x, ob.y - h.y) == pytest.approx(50.0) and h.z - ob.z == pytest.approx(30.0)
+    # held CLAMP_MARGIN_M (0.3 m) inside the limits (hovering at a limit breaches it with every noise crossing)
+    assert math.hypot(ob.x - h.x, ob.y - h.y) == pytest.approx(49.7) and h.z - ob.z == pytest.approx(29.7)
     assert c.offboard_setpoint(c.now_us, 1, 0b0000_1100_0111, 0, 0, 0, 30.0, 40.0, -20.0, 0, 0)  # velocities
     assert math.hypot(ob.vx, ob.vy) == pytest.approx(c.env.max_vxy) and ob.vz == pytest.approx(-c.env.max_vup)
     t = said(bench, "Offboard setpoint clamped")

@@ -19,7 +19,7 @@ class ControllerDef:
 
     name: str
     fc_ctrl: int  # value of the FC_CTRL parameter (fc.control.make_controller)
-    has_mass_estimate: bool  # bench metrics mass_t2pct_s / mass_err_pct apply
+    has_mass_estimate: bool  # bench metrics mass_t2pct_* / mass_err_* apply
     tune: tuple[str, ...]  # parameters `campaign tune` searches by default
     params: dict[str, float] = field(default_factory=dict)  # fixed parameters that define the variant
     doc: str = ""

@@ -163,11 +163,19 @@ def _stack(sc, believed, params):
 # -- the flight -----------------------------------------------------------------------------------
 def fly(spec: FlightSpec, keep_trace: bool = False) -> dict:
     """Fly one spec; returns the result row: ``flight``, ``seed``, ``controller``, every bench
-    metric, ``success``, and the details (``failure`` reason or "", ``failsafes``, ``tilt_max_deg``,
+    metric, ``success``, and the details (``failure`` reason or "", ``failsafe_names``, ``tilt_worst_deg``,
     ``xy_err_max_m``, ``z_err_max_m``, ``impact_m_s``, ``t_takeoff_s``, ``sim_s``, ``steps``,
     ``wall_s``). With ``keep_trace`` also ``trace``: a :class:`~mavlink_tools.campaign.trace.FlightTrace`."""
     t_wall = time.perf_counter()
-    sc, believed, params = build(spec)
+    from fc.airframe import ConfigError
+
+    try:
+        sc, believed, params = build(spec)
+    except ConfigError as exc:  # e.g. a sampled mass the motors cannot lift: a failed flight, said why
+        from bench.metrics import KEYS
+
+        return {"flight": spec.flight, "seed": spec.seed, "controller": spec.controller, "success": False,
+                "failure": f"invalid: {exc}", **{k: None for k in KEYS}}
     ctrl = controller_def(spec.controller)
     rig = _stack(sc, believed, params)
     world, core, c = rig.world, rig.core, rig.c
@@ -251,7 +259,10 @@ def fly(spec: FlightSpec, keep_trace: bool = False) -> dict:
     fc = _fc_arrays(fc_rows, full)
     truth = _truth_arrays(truth_rows, full)
     row = {"flight": spec.flight, "seed": spec.seed, "controller": spec.controller}
-    row.update(_metrics(fc, truth, sc, n_profile, ctrl.has_mass_estimate))
+    met = _metrics(fc, truth, sc, n_profile, ctrl.has_mass_estimate)
+    met["not_reached"] = ";".join(met.get("not_reached") or ())  # the metrics that are lower bounds
+    met["failsafes"] = len(c.fs.history)  # the bench metric: how many fired
+    row.update(met)
     landed_ok = not spec.land or (phase == "landing" and not failure)
     verdict = judge(fc, truth, spec.envelope, n_profile, failure, [h["name"] for h in c.fs.history], flew,
                     landed_ok)
@@ -372,7 +383,7 @@ def judge(fc: dict, truth: dict, env: Envelope, n_profile: int, failure: str, fa
     """The success verdict on ground truth (see :class:`Envelope`); also the figures it used."""
     import numpy as np
 
-    out = {"failure": "", "failsafes": ";".join(dict.fromkeys(failsafes)), "tilt_max_deg": None,
+    out = {"failure": "", "failsafe_names": ";".join(dict.fromkeys(failsafes)), "tilt_worst_deg": None,
            "xy_err_max_m": None, "z_err_max_m": None, "impact_m_s": None, "t_takeoff_s": None}
     reasons: list[str] = []
     if failure:
@@ -380,7 +391,7 @@ def judge(fc: dict, truth: dict, env: Envelope, n_profile: int, failure: str, fa
     if len(truth["t"]):
         cr = np.cos(truth["roll"]) * np.cos(truth["pitch"])
         tilt = float(np.degrees(np.arccos(np.clip(cr, -1.0, 1.0))).max())
-        out["tilt_max_deg"] = round(tilt, 4)
+        out["tilt_worst_deg"] = round(tilt, 4)
         if tilt > env.tilt_deg:
             reasons.append("crash:flip")
         z = truth["z"]
@@ -439,14 +450,14 @@ def copy_data(d: dict) -> dict:
 
 
 def metric_names() -> tuple[str, ...]:
-    """The bench metrics' names, in bench.metrics.compute's order (the result columns)."""
-    import numpy as np
+    """The bench metrics' names, numeric, in bench.metrics.KEYS order (the result columns).
 
+    ``not_reached`` (which of them were never reached) is a string detail column, not a metric.
+    """
     from bench import metrics
 
-    z = np.zeros(1)
-    return tuple(metrics.compute({"t": z, "flying": z}, {}, [], [], []).keys())
+    return tuple(metrics.KEYS)
 
 
-DETAIL_COLUMNS = ("failure", "failsafes", "tilt_max_deg", "xy_err_max_m", "z_err_max_m", "impact_m_s",
+DETAIL_COLUMNS = ("failure", "failsafe_names", "not_reached", "tilt_worst_deg", "xy_err_max_m", "z_err_max_m", "impact_m_s",
                   "t_takeoff_s", "sim_s", "steps", "wall_s", "error", "worker")

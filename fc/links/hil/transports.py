@@ -526,8 +526,9 @@ class SimTcpServer(_TcpStream):
             self._event(f"fc connected from tcp:{addr[0]}:{addr[1]}")
 
 
-def open_fc_link(endpoint: Endpoint) -> HilLink:
-    return FcUdpLink(endpoint) if endpoint.proto == "udp" else FcTcpLink(endpoint)
+def open_fc_link(endpoint: Endpoint, sysid: int = FC_SYSID) -> HilLink:
+    """The fc's side, as system ``sysid`` (MAV_SYS_ID: PX4 uses its own id on the simulator link too)."""
+    return FcUdpLink(endpoint, sysid) if endpoint.proto == "udp" else FcTcpLink(endpoint, sysid)
 
 
 def open_sim_link(endpoint: Endpoint, sysid: int = SIM_SYSID, compid: int = SIM_COMPID) -> HilLink:
