@@ -161,10 +161,17 @@ async def main_async(a) -> int:
             v1 = await param.get_param_float("MIS_TAKEOFF_ALT")
             if abs(v1 - a.takeoff_alt) > 1e-4:
                 raise StepFailed(f"read back {v1}, set {a.takeoff_alt}")
+            # an INT32 parameter, PX4's bytewise encoding (set_param_int / get_param_int)
+            g0 = await param.get_param_int("GF_ACTION")
+            await param.set_param_int("GF_ACTION", 1)
+            g1 = await param.get_param_int("GF_ACTION")
+            await param.set_param_int("GF_ACTION", g0)
+            if g1 != 1:
+                raise StepFailed(f"GF_ACTION read back {g1}, set 1")
             allp = await param.get_all_params()
-            n = len(allp.float_params)
-            summary["param_count"] = n
-            return f"MIS_TAKEOFF_ALT {v0:g} -> {v1:g}; {n} float params listed"
+            n, ni = len(allp.float_params), len(allp.int_params)
+            summary["param_count"] = n + ni
+            return f"MIS_TAKEOFF_ALT {v0:g} -> {v1:g}; GF_ACTION {g0} -> 1 -> {g0}; {n} float + {ni} int params listed"
         await step("params read/set/read back", params())
 
         if a.skip_flight:

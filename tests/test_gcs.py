@@ -667,6 +667,14 @@ def test_sitl_mavproxy_stdin_session(sitl, tmp_path):
         assert wait_for(f"Received {len(_param_names())} parameters", 30), out_path.read_text()
         send("param show MIS_TAKEOFF_ALT")
         assert wait_for("MIS_TAKEOFF_ALT  1.0"), out_path.read_text()
+        # an INT32 parameter (PX4's bytewise encoding) set and read back by MAVProxy
+        send("param set GF_ACTION 1")  # (queued by MAVProxy: show until the new value is back)
+        for _ in range(20):
+            send("param show GF_ACTION")
+            if wait_for("GF_ACTION        1", 0.5):
+                break
+        assert wait_for("GF_ACTION        1", 0.1), out_path.read_text()
+        send("param set GF_ACTION 2")
         send("arm throttle")
         assert wait_for("COMPONENT_ARM_DISARM: ACCEPTED"), out_path.read_text()
         assert wait_for("ARMED")

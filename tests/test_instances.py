@@ -12,6 +12,7 @@ The instance number is picked so that every port it implies is free on this mach
 """
 from __future__ import annotations
 
+import json
 import math
 import random
 import socket
@@ -168,3 +169,38 @@ def test_ground_station_on_another_address(procs, tmp_path, bind, answered):
     finally:
         g.close()
         local.close()
+
+
+def test_mavsdk_sees_two_systems_and_flies_one(procs, tmp_path):
+    """One MAVSDK connection receiving two fcs (`-i 3` and `-i 4`: system ids 4 and 5, each on its
+    own simulator): both systems are listed; system 4 arms, takes off and returns to launch through
+    MAVSDK's action plugin while system 5 stays disarmed; judged by each simulator's ground truth."""
+    pytest.importorskip("mavsdk")
+    import subprocess
+    import sys
+
+    from conftest import ROOT, free_port, start_fc, start_sim
+
+    port = free_port()
+    csvs, sims = [], []
+    for n in (3, 4):
+        hil = f"udp:127.0.0.1:{free_port()}"
+        csv = tmp_path / f"truth-{n}.csv"
+        csvs.append(csv)
+        sims.append(start_sim(procs, hil, "--speed", "2", "--duration", "90", "--log", str(csv),
+                              "--status-interval", "0"))
+        start_fc(procs, hil, port, "-i", str(n), "--status-interval", "0")
+    try:
+        r = subprocess.run([sys.executable, "-m", "mavlink_tools.mavsdk_multi", "--url", f"udpin://127.0.0.1:{port}",
+                            "--systems", "2", "--fly", "4"], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                           start_new_session=True)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"MAVSDK run exceeded its hard timeout\n{exc.stdout}")
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith(("ok ", "FAIL ", "SUMMARY "))]
+    assert r.returncode == 0, "\n".join(lines) + r.stderr[-2000:]
+    summary = json.loads(next(ln for ln in lines if ln.startswith("SUMMARY "))[8:])
+    assert summary["sysids"] == [4, 5]
+    for sim in sims:
+        sim.stop()  # (the truth CSVs complete)
+    up_a, up_b = truth_up(csvs[0]), truth_up(csvs[1])
+    assert max(up_a) > 0.9 and up_a[-1] < 0.05 and max(up_b) < 0.02, (max(up_a), up_a[-1], max(up_b))
