@@ -59,7 +59,7 @@ def test_spec_errors_name_the_key(tmp_path, extra, needle):
 
 
 def test_unknown_controller_and_profile(tmp_path):
-    with pytest.raises(SpecError, match=r"campaign.controllers: unknown controller 'px4_htee' \(known: asmc, pid"):
+    with pytest.raises(SpecError, match=r"campaign.controllers: unknown controller 'px4_htee' \(known: asmc, asmc_paper, pid, px4_hte\)"):
         load_spec(write(tmp_path, BASE.replace('["asmc", "pid"]', '["asmc", "px4_htee"]')))
     with pytest.raises(SpecError, match=r"campaign.profile: no bundled scenario 'nope' \(known: .*paper_tracking"):
         load_spec(write(tmp_path, BASE + 'profile = "nope"\n'))
@@ -224,6 +224,21 @@ def test_fly_light_and_full_recording_agree_and_export(tmp_path):
     df = tr.to_dataframe()
     assert isinstance(df, pd.DataFrame) and len(df) == light["steps"]
     assert float(df["true_z"].min()) < -0.9  # it flew
+
+
+@pytest.mark.parametrize("name", ["asmc", "asmc_paper", "pid", "px4_hte"])
+def test_every_bench_controller_flies_as_the_bench_flies_it(name):
+    """SPEC's campaign controllers are the bench's: the parameters a flight gets are fc.control's
+    preset plus the bench's tuning (bench/tuning.py), and each flies the profile."""
+    from bench.tuning import TUNING
+    from fc.control import controller_params
+    from mavlink_tools.campaign.flight import build
+
+    _sc, _v, params = build(_spec(name))
+    assert params == {**controller_params(name), **TUNING.get(name, {})}
+    r = fly(_spec(name, duration=4.0))
+    assert r["success"], r
+    assert (r["mass_err_pct"] is None) == (name == "pid")  # a mass (hover thrust) estimate except the plain PID
 
 
 def test_fly_failure_is_judged_not_raised():

@@ -33,8 +33,8 @@ _FLIGHTS: dict = {}
 def flight(name: str, ctrl: str = "asmc"):
     """(scenario, trace, metrics) of one bench flight, flown once per test session: the full stack
     (plant, sensors, estimator, controller) on a bundled scenario, the baselines with the bench's
-    tuning (bench/__main__.py TUNING), metrics from ground truth (bench/metrics.py)."""
-    from bench.__main__ import TUNING
+    tuning (bench/tuning.py), metrics from ground truth (bench/metrics.py)."""
+    from bench.tuning import TUNING
     key = (name, ctrl)
     if key not in _FLIGHTS:
         sc = load_scenario(SCEN / f"{name}.toml")

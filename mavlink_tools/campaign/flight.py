@@ -140,12 +140,13 @@ def build(spec: FlightSpec):
         raise ConfigError(f"controller: {exc.args[0]}") from None
     store = default_store()
     params: dict[str, float] = {}
-    for name, v in list(ctrl.params.items()) + list(spec.params.items()):
+    preset = ctrl.params()
+    for name, v in list(preset.items()) + list(spec.params.items()):
         try:
             params[name] = store.check(name, v)
         except ParamError as exc:
             raise ConfigError(f"fc.param.{name}: {exc}") from None
-    params["FC_CTRL"] = float(ctrl.fc_ctrl)
+    params["FC_CTRL"] = float(preset["FC_CTRL"])  # (the controller is the spec's, not a sampled FC_CTRL)
     return sc, believed, params
 
 
