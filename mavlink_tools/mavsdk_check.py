@@ -28,7 +28,8 @@ class StepFailed(Exception):
     pass
 
 
-async def _first(agen, pred, timeout: float, what: str):
+async def first_value(agen, pred, timeout: float, what: str):
+    """The first value of the async generator ``agen`` with ``pred(value)``; StepFailed after ``timeout`` s."""
     async def run():
         async for v in agen:
             if pred(v):
@@ -103,7 +104,7 @@ async def main_async(a) -> int:
         bg = [asyncio.ensure_future(listen_mass()), asyncio.ensure_future(listen_text())]
 
         async def health():
-            await _first(tel.subscribe_health(),
+            await first_value(tel.subscribe_health(),
                          lambda h: (h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
                                     and h.is_magnetometer_calibration_ok and h.is_local_position_ok
                                     and h.is_global_position_ok and h.is_home_position_ok and h.is_armable),
@@ -113,13 +114,13 @@ async def main_async(a) -> int:
             return 1
 
         async def home():
-            hp = await _first(tel.subscribe_home(), lambda h: math.isfinite(h.latitude_deg), 5, "home")
+            hp = await first_value(tel.subscribe_home(), lambda h: math.isfinite(h.latitude_deg), 5, "home")
             summary["home"] = [hp.latitude_deg, hp.longitude_deg, hp.absolute_altitude_m]
             return f"{hp.latitude_deg:.6f} {hp.longitude_deg:.6f} {hp.absolute_altitude_m:.1f} m"
         await step("home", home())
 
         async def mode_hold():
-            fm = await _first(tel.subscribe_flight_mode(), lambda m: m != FlightMode.UNKNOWN, 5, "flight mode")
+            fm = await first_value(tel.subscribe_flight_mode(), lambda m: m != FlightMode.UNKNOWN, 5, "flight mode")
             if fm != FlightMode.HOLD:
                 raise StepFailed(f"flight mode {fm.name}, expected HOLD")
             return fm.name
@@ -134,9 +135,9 @@ async def main_async(a) -> int:
             raise StepFailed(f"{what} was accepted")
         async def takeoff_disarmed():  # PX4 / QGroundControl: accepted, TAKEOFF mode, the climb starts on arming
             await action.takeoff()
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 3, "TAKEOFF mode")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 3, "TAKEOFF mode")
             await action.hold()
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 3, "HOLD")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 3, "HOLD")
             return "accepted (TAKEOFF mode, disarmed), then HOLD"
         await step("takeoff accepted while disarmed", takeoff_disarmed())
         await step("refuse offboard without setpoints", expect_error(offboard.start(), "offboard without setpoints"))
@@ -180,17 +181,17 @@ async def main_async(a) -> int:
         # --- flight --------------------------------------------------------------------------
         async def arm():
             await action.arm()
-            await _first(tel.subscribe_armed(), lambda x: x, 3, "armed")
+            await first_value(tel.subscribe_armed(), lambda x: x, 3, "armed")
             return ""
         if not await step("arm", arm()):
             return 1
 
         async def takeoff():
             await action.takeoff()
-            await _first(tel.subscribe_in_air(), lambda x: x, 10, "in air")
-            p = await _first(tel.subscribe_position(),
+            await first_value(tel.subscribe_in_air(), lambda x: x, 10, "in air")
+            p = await first_value(tel.subscribe_position(),
                              lambda p: abs(p.relative_altitude_m - a.takeoff_alt) < 0.1, 30, "take-off altitude")
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10, "HOLD after take-off")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10, "HOLD after take-off")
             return f"{p.relative_altitude_m:.2f} m, HOLD"
         if not await step("takeoff", takeoff()):
             return 1
@@ -201,13 +202,13 @@ async def main_async(a) -> int:
             z = -a.takeoff_alt
             await offboard.set_position_ned(PositionNedYaw(n0, e0, z, 0.0))
             await offboard.start()
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 3, "OFFBOARD")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 3, "OFFBOARD")
             await offboard.set_position_ned(PositionNedYaw(n0 + 1.0, e0, z, 0.0))
-            p = await _first(tel.subscribe_position_velocity_ned(),
+            p = await first_value(tel.subscribe_position_velocity_ned(),
                              lambda p: abs(p.position.north_m - (n0 + 1.0)) < 0.15 and abs(p.position.east_m - e0) < 0.15,
                              20, "the offboard setpoint")
             await offboard.stop()
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 3, "HOLD after offboard")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 3, "HOLD after offboard")
             return f"moved 1 m north to ({p.position.north_m:.2f}, {p.position.east_m:.2f})"
         await step("offboard move", offboard_move())
 
@@ -217,16 +218,16 @@ async def main_async(a) -> int:
             await action.goto_location(lat, lon, pos.absolute_altitude_m, 0.0)
             pv0 = await tel.position_velocity_ned()
             e_target = pv0.position.east_m + 1.0
-            p = await _first(tel.subscribe_position_velocity_ned(),
+            p = await first_value(tel.subscribe_position_velocity_ned(),
                              lambda p: abs(p.position.east_m - e_target) < 0.2, 20, "the goto target")
             return f"east {p.position.east_m:.2f} m"
         await step("goto_location (DO_REPOSITION)", goto())
 
         async def rtl():
             await action.return_to_launch()
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 3, "RTL mode")
-            await _first(tel.subscribe_in_air(), lambda x: not x, 40, "on ground after RTL")
-            await _first(tel.subscribe_armed(), lambda x: not x, 15, "auto-disarm after RTL")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 3, "RTL mode")
+            await first_value(tel.subscribe_in_air(), lambda x: not x, 40, "on ground after RTL")
+            await first_value(tel.subscribe_armed(), lambda x: not x, 15, "auto-disarm after RTL")
             pv = await tel.position_velocity_ned()
             d = math.hypot(pv.position.north_m, pv.position.east_m)
             if d > 0.5:
@@ -248,9 +249,9 @@ async def main_async(a) -> int:
             # MAVSDK's order: arm, then start (its arm switches a vehicle in MISSION to HOLD first, as
             # PX4 once required); QGroundControl's MISSION-then-arm is tested with pymavlink
             await action.arm()
-            await _first(tel.subscribe_armed(), lambda x: x, 3, "armed")
+            await first_value(tel.subscribe_armed(), lambda x: x, 3, "armed")
             await mission.start_mission()
-            await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 3, "MISSION")
+            await first_value(tel.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 3, "MISSION")
             last = None
             async for pr in mission.subscribe_mission_progress():
                 last = pr
@@ -264,8 +265,8 @@ async def main_async(a) -> int:
         mission_ok = await step("mission upload/download/fly", asyncio.wait_for(fly_mission(), a.mission_timeout))
 
         async def landed():
-            await _first(tel.subscribe_in_air(), lambda x: not x, 30, "on ground")
-            await _first(tel.subscribe_armed(), lambda x: not x, 15, "auto-disarm")
+            await first_value(tel.subscribe_in_air(), lambda x: not x, 30, "on ground")
+            await first_value(tel.subscribe_armed(), lambda x: not x, 15, "auto-disarm")
             return "on ground, disarmed"
         await step("landed and disarmed", landed())
 

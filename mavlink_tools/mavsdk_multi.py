@@ -22,6 +22,8 @@ async def main_async(a) -> int:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+    from mavlink_tools.mavsdk_check import first_value
+
     summary: dict = {"sysids": [], "steps": {}}
     failed = False
 
@@ -53,16 +55,6 @@ async def main_async(a) -> int:
         others = [TelemetryAsync(s) for i, s in by_id.items() if i != a.fly]
         action, tel = ActionAsync(by_id[a.fly]), TelemetryAsync(by_id[a.fly])
 
-        async def wait(agen, pred, timeout: float, what: str):
-            async def run():
-                async for v in agen:
-                    if pred(v):
-                        return v
-            try:
-                return await asyncio.wait_for(run(), timeout)
-            except TimeoutError:
-                raise TimeoutError(what) from None
-
         async def step(name: str, coro) -> bool:
             try:
                 r = await coro
@@ -73,20 +65,20 @@ async def main_async(a) -> int:
                 return False
 
         async def health():
-            await wait(tel.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 30, "armable")
+            await first_value(tel.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 30, "armable")
 
         async def fly():
             await action.arm()
             await action.takeoff()
-            await wait(tel.subscribe_position(), lambda p: p.relative_altitude_m > 0.8, 30, "1 m up")
+            await first_value(tel.subscribe_position(), lambda p: p.relative_altitude_m > 0.8, 30, "1 m up")
             for o in others:  # the other vehicles never armed meanwhile
-                if await wait(o.subscribe_armed(), lambda _x: True, 5, "armed state"):
+                if await first_value(o.subscribe_armed(), lambda _x: True, 5, "armed state"):
                     raise RuntimeError("another system is armed")
             return "took off to 1 m, the others disarmed"
 
         async def rtl():
             await action.return_to_launch()
-            await wait(tel.subscribe_armed(), lambda x: not x, 60, "landed and disarmed after RTL")
+            await first_value(tel.subscribe_armed(), lambda x: not x, 60, "landed and disarmed after RTL")
             return "landed, disarmed"
 
         if await step("health", health()) and await step("takeoff", fly()):
