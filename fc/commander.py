@@ -25,13 +25,24 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
+from fc import manual as MAN
 from fc import mission as M
 from fc.airframe import Vehicle
 from fc.envelope import Envelope
 from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable
 from fc.geofence import FENCE_CHECK_S, GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, Geofence, rally_points
-from fc.geometry import G, LocalFrame, wrap_pi
-from fc.messages import ControllerStatus, ControlMode, EstimatorStatus, Home, SensorSample, Setpoint, StateEstimate
+from fc.geometry import G, LocalFrame, euler_from_quat, wrap_pi
+from fc.messages import (
+    ATT_ANGLE,
+    ATT_RATE,
+    ControllerStatus,
+    ControlMode,
+    EstimatorStatus,
+    Home,
+    SensorSample,
+    Setpoint,
+    StateEstimate,
+)
 from fc.mission_runner import MissionRunner
 from fc.modes import (  # noqa: F401
     ACCEPTED,
@@ -48,6 +59,7 @@ from fc.modes import (  # noqa: F401
     MAIN_OFFBOARD,
     MAIN_POSCTL,
     MAIN_STABILIZED,
+    MANUAL_MODES,
     MODE_ALIASES,
     MODE_BY_NUMBER,
     MODES,
@@ -71,18 +83,31 @@ from fc.modes import (  # noqa: F401
     mode_name,
     parse_mode_name,
 )
-from fc.navigator import GOTO, IDLE, LAND, TAKEOFF, Navigator
+from fc.navigator import ALTCTL_KIND, CONTACT_T_THR, GOTO, IDLE, LAND, POSCTL_KIND, TAKEOFF, Navigator
 from fc.ratelimit import TokenBucket
 from fc.rtl import ReturnToLaunch
 
 _OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
+_POSCTL_T, _ALTCTL_T = MODES["POSCTL"], MODES["ALTCTL"]
 
 # MAV_FRAME of offboard setpoints (SET_POSITION_TARGET_LOCAL_NED.coordinate_frame)
 FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 7, 8, 9
 OFFBOARD_FRAMES = (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED)
+# SET_POSITION_TARGET_GLOBAL_INT frames: AMSL (0, 5), relative to home (3, 6); terrain (10, 11) needs a
+# terrain estimate (PX4: a distance sensor), which this vehicle has not
+FRAME_GLOBAL, FRAME_GLOBAL_REL, FRAME_GLOBAL_TERRAIN = 0, 3, 10
+FRAME_GLOBAL_INT, FRAME_GLOBAL_REL_INT, FRAME_GLOBAL_TERRAIN_INT = 5, 6, 11
 # POSITION_TARGET_TYPEMASK bits: a set bit means "ignore this field"
 TM_X, TM_Y, TM_Z, TM_VX, TM_VY, TM_VZ = 1, 2, 4, 8, 16, 32
+TM_AX, TM_AY, TM_AZ, TM_FORCE = 64, 128, 256, 512
 TM_YAW, TM_YAW_RATE = 1024, 2048
+TM_KNOWN = 4095  # bits 0-11; anything above is unknown
+# ATTITUDE_TARGET_TYPEMASK bits (a set bit ignores the field; THRUST_BODY_SET selects thrust_body)
+AT_ROLL_RATE, AT_PITCH_RATE, AT_YAW_RATE, AT_THRUST_BODY, AT_THROTTLE, AT_ATTITUDE = 1, 2, 4, 32, 64, 128
+AT_KNOWN = 1 | 2 | 4 | 32 | 64 | 128
+ATT_TILT_MAX_RAD = math.radians(60.0)  # attitude targets beyond this tilt are clamped (the altitude law's
+# tilt compensation saturates there, and the Euler-angle SMC is not meant for more)
+QUAT_NORM_TOL = 0.1  # a SET_ATTITUDE_TARGET quaternion of norm outside 1 +- this is refused (else normalised)
 FORCE_MAGIC = (21196.0, 2989.0)  # ARM_DISARM p2: MAVSDK / PX4 force, MAVProxy force
 MAX_TILT_ARM_RAD = math.radians(30.0)
 DENY_REPEAT_S = 0.5  # an identical refusal text is not repeated within this (simulated) time
@@ -154,6 +179,23 @@ def braking_stop(e: StateEstimate, acc_m_s2: float, jerk_m_s3: float) -> tuple[f
     return e.x + vx * k, e.y + vy * k, e.z
 
 
+def clamp_tilt(roll: float, pitch: float, tilt_max: float) -> tuple[float, float, bool]:
+    """(roll, pitch) with the tilt ``acos(cos roll cos pitch)`` at most ``tilt_max`` (rad), the tilt
+    direction kept (the horizontal thrust direction of ZYX Euler angles: ``(-tan pitch, tan roll /
+    cos pitch)``); True if clamped."""
+    c = math.cos(roll) * math.cos(pitch)
+    if c >= math.cos(tilt_max):
+        return roll, pitch, False
+    # the thrust's horizontal direction in the heading frame (-sin pitch cos roll, sin roll): defined
+    # for any angles, also beyond 90 degrees of tilt
+    dx, dy = -math.sin(pitch) * math.cos(roll), math.sin(roll)
+    n = math.hypot(dx, dy)
+    k = math.tan(tilt_max) / n if n > 0.0 else 0.0
+    ax, ay = dx * k, dy * k  # horizontal thrust per vertical thrust at the limit
+    p = math.atan(-ax)
+    return math.atan(ay * math.cos(p)), p, True
+
+
 class Commander:
     def __init__(self, store, core: VehicleCore, mission: M.MissionStore | None = None):
         self.store = store
@@ -206,6 +248,7 @@ class Commander:
         self._vs = VehicleStatus()
         self._fs_n = 0
         self._fs_dt = 0.0
+        self._rc_lost = False  # the manual-control loss failsafe has acted (until sticks return)
 
     # --- state views ----------------------------------------------------------------------------
     @property
@@ -328,6 +371,10 @@ class Commander:
             return False, "vehicle not level"
         if self._is("MISSION") and not self._mission_flyable():
             return False, "no valid mission"
+        if self.mode in MANUAL_MODES:
+            why = self._manual_unusable()
+            if why:
+                return False, why
         return True, ""
 
     @property
@@ -464,6 +511,19 @@ class Commander:
             self.runner.stop()
             self._set_mode("OFFBOARD")
             self.nav.start_offboard(e)
+            return ACCEPTED, ""
+        if name in MANUAL_MODES:
+            if self.mode == name:
+                return ACCEPTED, ""
+            if self.armed:  # PX4: a manual mode needs sticks to fly (selectable disarmed, SPEC)
+                why = self._manual_unusable()
+                if why:
+                    return self._deny("Mode change", f"{name}: {why}")
+            self.runner.stop()
+            self._set_mode(name)
+            self._rc_lost = False
+            if self.armed and self.in_air:
+                self.nav.start_manual(e, POSCTL_KIND if name == "POSCTL" else ALTCTL_KIND)
             return ACCEPTED, ""
         return self._deny("Mode change", f"mode {name} not supported")
 
@@ -746,38 +806,59 @@ class Commander:
         self.event(SEV_INFO, "Gripper: " + ("release" if action == 0 else "grab"))
         return ACCEPTED, ""
 
+    def _offboard_refused(self, msg: str, why: str, key: str = "offboard-refused") -> bool:
+        """A setpoint message not used, said (rate-limited) and counted; returns False."""
+        self.refused += 1
+        self._say_limited(f"{key}:{why}", SEV_WARNING, f"{msg} refused: {why}")  # each reason said, repeats limited
+        return False
+
     def offboard_setpoint(self, now_us: int, frame: int, type_mask: int, x: float, y: float, z: float,
-                          vx: float, vy: float, vz: float, yaw: float, yaw_rate: float) -> bool:
+                          vx: float, vy: float, vz: float, yaw: float, yaw_rate: float,
+                          afx: float = 0.0, afy: float = 0.0, afz: float = 0.0,
+                          msg: str = "SET_POSITION_TARGET_LOCAL_NED") -> bool:
         """SET_POSITION_TARGET_LOCAL_NED. Frames 1 LOCAL_NED (absolute), 7 LOCAL_OFFSET_NED
         (offset, NED axes), 8 BODY_NED / 9 BODY_OFFSET_NED (offset from the current position, axes
-        rotated by the current yaw, as MAVProxy's ``position`` sends). Returns False if ignored.
+        rotated by the current heading, as MAVProxy's ``position`` and MAVSDK's ``set_velocity_body``
+        send; velocity and acceleration likewise rotated). ``type_mask`` per MAVLink (a set bit
+        ignores the field): any combination of position, velocity, acceleration (afx..afz, m/s^2;
+        feed-forward on an axis that also has a position or velocity, the command on an axis that
+        has neither, as PX4's offboard), yaw and yaw rate; FORCE_SET with an acceleration is
+        refused (PX4: "force not supported"). Returns False if not used: an unsupported frame, a
+        mask that uses nothing or has unknown bits, each said in a STATUSTEXT (rate-limited).
 
         Hostile values (docs/ROBUSTNESS.md): a field the type_mask uses that is NaN, infinite or
         not plausible refuses the whole setpoint (it does not refresh the offboard timer either, so
         a stream of bad setpoints ends in the offboard-loss HOLD); a sane target outside the flight
         envelope is clamped to it. Both are said in a STATUSTEXT (rate-limited) and counted."""
         if frame not in OFFBOARD_FRAMES:
-            return False
+            return self._offboard_refused(msg, f"coordinate frame {frame} not supported (use 1 LOCAL_NED, "
+                                          "7 LOCAL_OFFSET_NED, 8 BODY_NED or 9 BODY_OFFSET_NED)")
+        if type_mask & ~TM_KNOWN & 0xFFFF:
+            return self._offboard_refused(msg, f"type_mask {type_mask} has unknown bits (above bit 11)")
         use_pos = [not (type_mask & b) for b in (TM_X, TM_Y, TM_Z)]
         use_vel = [not (type_mask & b) for b in (TM_VX, TM_VY, TM_VZ)]
+        use_acc = [not (type_mask & b) for b in (TM_AX, TM_AY, TM_AZ)]
         use_yaw = not (type_mask & TM_YAW)
         use_rate = not (type_mask & TM_YAW_RATE)
-        if not (any(use_pos) or any(use_vel) or use_yaw or use_rate):
-            return False
+        if any(use_acc) and type_mask & TM_FORCE:
+            return self._offboard_refused(msg, "force setpoints (type_mask bit 9) are not supported")
+        if not (any(use_pos) or any(use_vel) or any(use_acc)):
+            return self._offboard_refused(msg, f"type_mask {type_mask} uses no position, velocity or acceleration")
         env = self.env
         checks = [(n, v, lim, u) for n, v, used, lim, u in (
             ("x", x, use_pos[0], 1e5, "m"), ("y", y, use_pos[1], 1e5, "m"), ("z", z, use_pos[2], 1e5, "m"),
             ("vx", vx, use_vel[0], 1e3, "m/s"), ("vy", vy, use_vel[1], 1e3, "m/s"), ("vz", vz, use_vel[2], 1e3, "m/s"),
+            ("afx", afx, use_acc[0], 100.0, "m/s^2"), ("afy", afy, use_acc[1], 100.0, "m/s^2"),
+            ("afz", afz, use_acc[2], 100.0, "m/s^2"),
             ("yaw", yaw, use_yaw, 100.0, "rad"), ("yaw_rate", yaw_rate, use_rate, 100.0, "rad/s")) if used]
         for n, v, lim, u in checks:
             why = env.garbage(n, v, lim, u)
             if why:
-                self.refused += 1
-                self._say_limited("offboard-refused", SEV_WARNING, f"Offboard setpoint refused: {why}")
-                return False
+                return self._offboard_refused("Offboard setpoint", why)
         e = self.latest_estimate()
         p = [x, y, z]
         v = [vx, vy, vz]
+        a = [afx, afy, afz]
         if frame != FRAME_LOCAL_NED:
             if frame == FRAME_LOCAL_OFFSET_NED:
                 c, s = 1.0, 0.0
@@ -789,8 +870,23 @@ class Commander:
             bvx = vx if use_vel[0] else 0.0
             bvy = vy if use_vel[1] else 0.0
             v = [c * bvx - s * bvy, s * bvx + c * bvy, vz]
+            bax = afx if use_acc[0] else 0.0
+            bay = afy if use_acc[1] else 0.0
+            a = [c * bax - s * bay, s * bax + c * bay, afz]
+            if frame != FRAME_LOCAL_OFFSET_NED:
+                # a body axis used on one side only turns into both NED axes: use both or neither
+                if use_vel[0] != use_vel[1]:
+                    use_vel[0] = use_vel[1] = True
+                if use_acc[0] != use_acc[1]:
+                    use_acc[0] = use_acc[1] = True
             if use_yaw and frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
                 yaw = wrap_pi(e.yaw + yaw)
+        return self._offboard_store(now_us, p, v, a, use_pos, use_vel, use_acc, use_yaw, yaw, use_rate, yaw_rate)
+
+    def _offboard_store(self, now_us, p, v, a, use_pos, use_vel, use_acc, use_yaw, yaw, use_rate,
+                        yaw_rate) -> bool:
+        """Clamp a resolved local NED setpoint to the envelope and make it the offboard target."""
+        env = self.env
         nan = math.nan
         px = p[0] if use_pos[0] else nan
         py = p[1] if use_pos[1] else nan
@@ -804,12 +900,210 @@ class Commander:
             self._say_limited("offboard-clamped", SEV_WARNING,
                               "Offboard setpoint clamped: " + "; ".join(t for t in (said_p, said_v) if t))
         ob = self.nav.offboard
+        ob.clear_attitude()
         ob.x, ob.y, ob.z = px, py, pz
         ob.vx, ob.vy, ob.vz = qx, qy, qz
+        ob.ax = a[0] if use_acc[0] else nan
+        ob.ay = a[1] if use_acc[1] else nan
+        ob.az = a[2] if use_acc[2] else nan
         ob.yaw = wrap_pi(yaw) if use_yaw else nan
         ob.yaw_rate = yaw_rate if use_rate else nan
         ob.time_us = now_us
         return True
+
+    def offboard_global(self, now_us: int, frame: int, type_mask: int, lat_int: int, lon_int: int, alt: float,
+                        vx: float, vy: float, vz: float, afx: float, afy: float, afz: float, yaw: float,
+                        yaw_rate: float) -> bool:
+        """SET_POSITION_TARGET_GLOBAL_INT, as PX4's handler: the position (lat/lon degE7, alt m) only
+        when x, y and z are all used, projected to local NED with the estimator's origin; frames 0 / 5
+        AMSL and 3 / 6 relative to home (PX4: GLOBAL_INT, GLOBAL_RELATIVE_ALT_INT; the non-INT
+        numbers are their current MAVLink names); terrain frames (10, 11) refused, there is no
+        terrain estimate. Velocity, acceleration and yaw as in :meth:`offboard_setpoint` (NED)."""
+        msg = "SET_POSITION_TARGET_GLOBAL_INT"
+        if type_mask & ~TM_KNOWN & 0xFFFF:
+            return self._offboard_refused(msg, f"type_mask {type_mask} has unknown bits (above bit 11)",
+                                          "offboard-global")
+        use_pos = not (type_mask & (TM_X | TM_Y | TM_Z))
+        if frame in (FRAME_GLOBAL_TERRAIN, FRAME_GLOBAL_TERRAIN_INT):
+            return self._offboard_refused(msg, f"frame {frame} (terrain altitude) needs a terrain estimate, "
+                                          "this vehicle has none", "offboard-global")
+        if frame not in (FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_REL, FRAME_GLOBAL_REL_INT):
+            return self._offboard_refused(msg, f"coordinate frame {frame} not supported (0 / 5 AMSL, "
+                                          "3 / 6 relative to home)", "offboard-global")
+        p = [math.nan] * 3
+        if use_pos:
+            if not (-900_000_000 <= lat_int <= 900_000_000 and -1_800_000_000 <= lon_int <= 1_800_000_000):
+                return self._offboard_refused(msg, "latitude/longitude out of range", "offboard-global")
+            why = self.env.garbage("alt", alt, 1e5, "m")
+            if why:
+                return self._offboard_refused(msg, why, "offboard-global")
+            f = self.frame
+            if f is None:
+                return self._offboard_refused(msg, "no global position yet", "offboard-global")
+            if frame in (FRAME_GLOBAL_REL, FRAME_GLOBAL_REL_INT):
+                home_alt = self._home_alt_amsl()
+                if home_alt is None:
+                    return self._offboard_refused(msg, "no home altitude", "offboard-global")
+                alt = home_alt + alt
+            p = list(f.to_local(lat_int * 1e-7, lon_int * 1e-7, alt))
+        # the rest as a LOCAL_NED setpoint (NED velocity / acceleration), position ignored there
+        local_mask = (type_mask | TM_X | TM_Y | TM_Z) if not use_pos else type_mask
+        if (type_mask & (TM_X | TM_Y | TM_Z)) not in (0, 7):
+            self._say_limited("offboard-global-partial", SEV_NOTICE, f"{msg}: a partial position is ignored "
+                              "(x, y and z are used together, as PX4)")
+        if use_pos:
+            return self.offboard_setpoint(now_us, FRAME_LOCAL_NED, local_mask, p[0], p[1], p[2], vx, vy, vz, yaw,
+                                          yaw_rate, afx, afy, afz, msg=msg)
+        return self.offboard_setpoint(now_us, FRAME_LOCAL_NED, local_mask, 0.0, 0.0, 0.0, vx, vy, vz, yaw, yaw_rate,
+                                      afx, afy, afz, msg=msg)
+
+    def attitude_target(self, now_us: int, type_mask: int, q: tuple, roll_rate: float, pitch_rate: float,
+                        yaw_rate: float, thrust: float, thrust_body: tuple = (0.0, 0.0, 0.0)) -> bool:
+        """SET_ATTITUDE_TARGET, with PX4's type_mask handling (mavlink_receiver.cpp): the attitude
+        unless ATTITUDE_IGNORE (128), its yaw rate (unless BODY_YAW_RATE_IGNORE) a feed-forward;
+        else body rates, which need roll and pitch rates (yaw ignored: 0). The collective: the
+        normalised ``thrust`` 0..1 unless THROTTLE_IGNORE (64), or ``-thrust_body[2]`` with
+        THRUST_BODY_SET (32); U1 = thrust x the airframe's thrust_max (fc/control/chain.py). With the
+        throttle ignored the fc's altitude law holds the altitude (PX4 would command zero thrust).
+        The quaternion (w, x, y, z, body FRD -> NED) must be finite with a norm within 1 +- 0.1 (it
+        is normalised); a tilt beyond 60 degrees is clamped; body rates beyond MC_*RATE_MAX are
+        clamped. Returns False (said, counted) if nothing is used or a used field is bad."""
+        msg = "SET_ATTITUDE_TARGET"
+        if type_mask & ~AT_KNOWN & 0xFF:
+            return self._offboard_refused(msg, f"type_mask {type_mask} has unknown bits (3, 4)", "attitude-refused")
+        use_att = not (type_mask & AT_ATTITUDE)
+        use_rates = not (type_mask & AT_ROLL_RATE) and not (type_mask & AT_PITCH_RATE)
+        use_yr = not (type_mask & AT_YAW_RATE)
+        if not use_att and not use_rates:
+            return self._offboard_refused(msg, f"type_mask {type_mask} uses neither the attitude nor the roll and "
+                                          "pitch rates", "attitude-refused")
+        env = self.env
+        nan = math.nan
+        # the collective
+        if type_mask & AT_THRUST_BODY:
+            tb = tuple(thrust_body) if thrust_body is not None else (0.0, 0.0, 0.0)
+            for n, v in zip(("thrust_body[0]", "thrust_body[1]", "thrust_body[2]"), tb):
+                why = env.garbage(n, v, 10.0, "")
+                if why:
+                    return self._offboard_refused(msg, why, "attitude-refused")
+            if abs(tb[0]) > 1e-3 or abs(tb[1]) > 1e-3:
+                return self._offboard_refused(msg, "a thrust_body with x or y components (a multicopter thrusts "
+                                              "along -z body only)", "attitude-refused")
+            t = -tb[2]
+        elif type_mask & AT_THROTTLE:
+            t = nan
+        else:
+            why = env.garbage("thrust", thrust, 10.0, "")
+            if why:
+                return self._offboard_refused(msg, why, "attitude-refused")
+            t = thrust
+        if t == t and not (0.0 <= t <= 1.0):
+            if not -0.05 <= t <= 1.05:
+                return self._offboard_refused(msg, f"thrust {t:.3g} outside 0..1 (normalised)", "attitude-refused")
+            t = min(max(t, 0.0), 1.0)
+        ob = self.nav.offboard
+        if use_att:
+            try:
+                w, x, y, z = (float(c) for c in q)
+            except (TypeError, ValueError):
+                return self._offboard_refused(msg, "quaternion is not 4 numbers", "attitude-refused")
+            n2 = w * w + x * x + y * y + z * z
+            if not math.isfinite(n2):
+                return self._offboard_refused(msg, "quaternion is not finite", "attitude-refused")
+            n = math.sqrt(n2)
+            if abs(n - 1.0) > QUAT_NORM_TOL:
+                return self._offboard_refused(msg, f"quaternion norm {n:.3g} is not 1", "attitude-refused")
+            roll, pitch, yaw = euler_from_quat(w / n, x / n, y / n, z / n)
+            yr = nan
+            if use_yr:
+                why = env.garbage("body_yaw_rate", yaw_rate, 100.0, "rad/s")
+                if why:
+                    return self._offboard_refused(msg, why, "attitude-refused")
+                yr = yaw_rate
+            roll, pitch, clamped = clamp_tilt(roll, pitch, ATT_TILT_MAX_RAD)
+            if clamped:
+                self._say_limited("attitude-clamped", SEV_WARNING, f"{msg}: tilt clamped to "
+                                  f"{math.degrees(ATT_TILT_MAX_RAD):.0f} deg")
+            ob.clear_position()
+            ob.att_mode = ATT_ANGLE
+            ob.roll, ob.pitch, ob.yaw, ob.yaw_rate = roll, pitch, yaw, yr
+        else:
+            rates = [roll_rate, pitch_rate, yaw_rate if use_yr else 0.0]
+            for i, (n, v, pn) in enumerate(zip(("body_roll_rate", "body_pitch_rate", "body_yaw_rate"), rates,
+                                               ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX"))):
+                why = env.garbage(n, v, 100.0, "rad/s")
+                if why:
+                    return self._offboard_refused(msg, why, "attitude-refused")
+                lim = math.radians(self.store.get(pn) if pn in self.store else 220.0)
+                if abs(v) > lim:
+                    rates[i] = math.copysign(lim, v)
+                    self._say_limited("attitude-rate-clamped", SEV_WARNING, f"{msg}: {n} clamped to "
+                                      f"{math.degrees(lim):.0f} deg/s")
+            ob.clear_position()
+            ob.att_mode = ATT_RATE
+            ob.rate_p, ob.rate_q, ob.rate_r = rates
+            ob.yaw = ob.yaw_rate = nan
+        ob.thrust = t
+        ob.time_us = now_us
+        return True
+
+    # --- manual control (MANUAL_CONTROL) ----------------------------------------------------
+    def manual_control(self, now_us: int, x: int, y: int, z: int, r: int, buttons: int = 0,
+                       source: tuple = ()) -> bool:
+        """MANUAL_CONTROL as PX4 reads it (fc/manual.py): x pitch (forward +), y roll (right +),
+        r yaw, each +-1000; z throttle 0..1000 (500 centre). INT16_MAX: axis not used (centre).
+        COM_RC_IN_MODE: 0 RC only and 4 disabled ignore it (said once a while); 1 and 2 take any
+        source; 3 keeps the first source until it is lost (COM_RC_LOSS_T). A value outside +-1000
+        refuses the whole message (said, counted): nothing changes. Returns True if used."""
+        mode = int(round(self._param("COM_RC_IN_MODE", 3)))
+        if mode in (0, 4):
+            self._say_limited("manual-ignored", SEV_WARNING, "MANUAL_CONTROL ignored: COM_RC_IN_MODE "
+                              f"{mode} ({'RC only, and there is no RC receiver' if mode == 0 else 'manual control disabled'})",
+                              5.0)
+            return False
+        vals = (("x", x), ("y", y), ("z", z), ("r", r))
+        for n, v in vals:
+            if not isinstance(v, int) or (v != MAN.INT16_MAX and not -MAN.STICK_MAX <= v <= MAN.STICK_MAX):
+                self.refused += 1
+                self._say_limited(f"manual-refused:{n}", SEV_WARNING, f"MANUAL_CONTROL refused: {n} = {v} outside "
+                                  f"+-{MAN.STICK_MAX}")
+                return False
+        m = self.nav.sticks
+        src = tuple(source)
+        if mode == 3 and m.source and src != m.source and self._manual_fresh(now_us):
+            self._say_limited("manual-second", SEV_NOTICE, f"MANUAL_CONTROL from {src} ignored: COM_RC_IN_MODE 3 "
+                              f"keeps the first source {m.source}", 5.0)
+            return False
+        m.pitch = MAN.stick_from_mavlink(x)
+        m.roll = MAN.stick_from_mavlink(y)
+        m.yaw = MAN.stick_from_mavlink(r)
+        m.throttle = MAN.stick_from_mavlink(z, throttle=True)
+        m.buttons = int(buttons) & 0xFFFF
+        m.time_us = now_us
+        m.source = src
+        if self._rc_lost:
+            self._rc_lost = False
+            self.event(SEV_INFO, "Manual control regained")
+        return True
+
+    def _param(self, name: str, default: float) -> float:
+        """A parameter of another module (fc/sys_params.py), or its default in a store without it."""
+        st = self.store
+        return st.get(name) if name in st else default
+
+    def _manual_fresh(self, now_us: int | None = None) -> bool:
+        now = self.now_us if now_us is None else now_us
+        t = self.nav.sticks.time_us
+        return t >= 0 and 0 <= now - t <= self._param("COM_RC_LOSS_T", 0.5) * 1e6
+
+    def _manual_unusable(self) -> str:
+        """'' when the sticks can fly a manual mode, else why not."""
+        mode = int(round(self._param("COM_RC_IN_MODE", 3)))
+        if mode in (0, 4):
+            return f"manual control input disabled (COM_RC_IN_MODE {mode})"
+        if not self._manual_fresh():
+            return "no manual control input (MANUAL_CONTROL)"
+        return ""
 
     def refuse(self, what: str, why: str) -> tuple[int, str]:
         """DENIED for a hostile value (counted for SYS_STATUS errors_count2), with its STATUSTEXT."""
@@ -1111,17 +1405,21 @@ class Commander:
 
         self._failsafes(now_us, est, dt)
         if self.in_air:
+            self._manual_loss(now_us, est)
             self._fence_step(now_us, est)
 
         # on the ground: idle unless something asks to fly
         if not self.in_air:
-            if self._is("OFFBOARD"):
-                ob = nav.offboard
-                wants_up = ((math.isfinite(ob.z) and ob.z < est.z - 0.15)
-                            or (math.isfinite(ob.vz) and ob.vz < -0.1))
-                if wants_up:
+            mt = (self.main_mode, self.sub_mode)
+            if mt == _OFFBOARD_T:
+                if self._offboard_wants_up(nav.offboard, est):
                     self._lift_off()
                     nav.start_offboard(est)
+            elif mt == _POSCTL_T or mt == _ALTCTL_T:
+                # PX4's manual take-off: the throttle stick above the dead zone asks to climb
+                if self._manual_fresh(now_us) and nav.manual_climb() < -0.1:
+                    self._lift_off()
+                    nav.start_manual(est, POSCTL_KIND if mt == _POSCTL_T else ALTCTL_KIND)
             if not self.in_air:
                 if nav.behaviour != IDLE:
                     nav.idle(est)
@@ -1170,6 +1468,47 @@ class Commander:
         self.control_mode.adapt = not ((self.in_air and nav.ground_time > 0.0) or nav.behaviour == LAND)
         self._auto_disarm(now_us)
         return sp
+
+    def _offboard_wants_up(self, ob, est: StateEstimate) -> bool:
+        """On the ground in OFFBOARD: does the target ask to fly? A position above, a climb rate, an
+        upward acceleration command, or (attitude / rate targets) a collective above
+        navigator.CONTACT_T_THR of the hover thrust, the land detector's ground-contact limit (no
+        take-off-land flicker); a target that lets the fc hold the altitude does not."""
+        if ob.att_mode:
+            t = ob.thrust
+            return t == t and t * self.vehicle.thrust_max > CONTACT_T_THR * self._hover_thrust()
+        return ((math.isfinite(ob.z) and ob.z < est.z - 0.15) or (math.isfinite(ob.vz) and ob.vz < -0.1)
+                or (math.isfinite(ob.az) and not math.isfinite(ob.z) and not math.isfinite(ob.vz) and ob.az < -0.1))
+
+    def _manual_loss(self, now_us: int, est: StateEstimate) -> None:
+        """Manual-control loss (PX4's RC loss failsafe), in the air in POSCTL / ALTCTL: no
+        MANUAL_CONTROL for COM_RC_LOSS_T -> NAV_RCL_ACT: 1 HOLD, 2 RTL (LAND without home),
+        3 LAND; 0 holds as well (the mode cannot fly without sticks). Said once, until the sticks
+        come back (a new MANUAL_CONTROL) and a manual mode is selected again."""
+        if self._rc_lost or self.mode not in MANUAL_MODES or self._manual_fresh(now_us):
+            return
+        self._rc_lost = True
+        act = int(round(self._param("NAV_RCL_ACT", 2)))
+        fs = self.fs
+        wall = self.clock()
+        if act == 3:
+            self.event(SEV_CRITICAL, "Manual control lost: LAND")
+            fs.note("manual_control_lost", now_us, wall, "LAND")
+            self.land()
+        elif act == 2 and self.home is not None:
+            self.event(SEV_CRITICAL, "Manual control lost: RTL")
+            fs.note("manual_control_lost", now_us, wall, "RTL")
+            if self.rtl()[0] != ACCEPTED:
+                self.land()
+        else:
+            what = "HOLD" if act in (0, 1) else "LAND (no home for RTL)"
+            self.event(SEV_CRITICAL, f"Manual control lost: {what}")
+            fs.note("manual_control_lost", now_us, wall, what)
+            if act == 2:
+                self.land()
+            else:
+                self._set_mode("HOLD", announce=False)
+                self.nav.hold(est, *self._stop_point(est))
 
     def _thrust_ratio(self) -> float:
         """The controller's last collective thrust over the hover thrust of its own mass estimate

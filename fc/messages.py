@@ -105,8 +105,42 @@ class Setpoint:
     yaw: float = NAN  # rad; NaN = hold current heading
     yaw_rate: float = NAN
     max_speed_xy: float = NAN  # m/s limit for this leg (DO_CHANGE_SPEED); NaN = parameter default
+    # acceleration, m/s^2 NED (offboard). On an axis with a position or a velocity it is a
+    # feed-forward; on an axis with neither it is the command (acceleration control, PX4's offboard)
+    ax: float = NAN
+    ay: float = NAN
+    az: float = NAN
+    # attitude ownership (offboard SET_ATTITUDE_TARGET, ALTCTL): ATT_NONE = the position loops fly;
+    # ATT_ANGLE = roll / pitch below (the heading from yaw / yaw_rate above); ATT_RATE = body rates
+    att_mode: int = 0
+    roll: float = 0.0  # rad FRD Euler, ATT_ANGLE
+    pitch: float = 0.0
+    rate_p: float = 0.0  # rad/s body FRD, ATT_RATE
+    rate_q: float = 0.0
+    rate_r: float = 0.0
+    thrust: float = NAN  # normalised collective 0..1 of the airframe's thrust range; NaN = the fc's altitude law
     # ground handling: when True the controller idles the motors (armed on ground / landed)
     idle: bool = False
+
+
+ATT_NONE, ATT_ANGLE, ATT_RATE = 0, 1, 2  # Setpoint.att_mode
+
+
+@dataclass(slots=True)
+class ManualControl:
+    """Stick input (MANUAL_CONTROL, as PX4's manual_control_setpoint reads it), normalised.
+
+    ``pitch`` forward (MANUAL_CONTROL.x / 1000), ``roll`` right (y / 1000), ``yaw`` clockwise
+    (r / 1000), each in [-1, 1]; ``throttle`` zero-centred in [-1, 1] (PX4: z in 0..1000 mapped as
+    z / 500 - 1: 500 is centre, hold). ``time_us`` simulated time of reception (-1: never)."""
+
+    pitch: float = 0.0
+    roll: float = 0.0
+    yaw: float = 0.0
+    throttle: float = 0.0
+    buttons: int = 0
+    time_us: int = -1
+    source: tuple = ()  # (sysid, compid) of the sender
 
 
 @dataclass(slots=True)

@@ -43,12 +43,16 @@ MODES = {  # name -> (main, sub)
     "MISSION": (MAIN_AUTO, SUB_MISSION),
     "RTL": (MAIN_AUTO, SUB_RTL),
     "OFFBOARD": (MAIN_OFFBOARD, 0),
+    "POSCTL": (MAIN_POSCTL, 0),
+    "ALTCTL": (MAIN_ALTCTL, 0),
 }
+MANUAL_MODES = ("POSCTL", "ALTCTL")  # flown on sticks (MANUAL_CONTROL): the manual-control loss failsafe applies
 MODE_BY_NUMBER = {v: k for k, v in MODES.items()}
 MODE_ALIASES = {"LOITER": "HOLD", "AUTO.LOITER": "HOLD", "AUTO.TAKEOFF": "TAKEOFF", "AUTO.LAND": "LAND",
-                "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL", "AUTO": "MISSION"}
-UNSUPPORTED_NAMES = {MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_POSCTL: "POSCTL", MAIN_ACRO: "ACRO",
-                     MAIN_STABILIZED: "STABILIZED", MAIN_RATTITUDE: "RATTITUDE"}
+                "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL", "AUTO": "MISSION", "POSITION": "POSCTL",
+                "ALTITUDE": "ALTCTL"}
+UNSUPPORTED_NAMES = {MAIN_MANUAL: "MANUAL", MAIN_ACRO: "ACRO", MAIN_STABILIZED: "STABILIZED",
+                     MAIN_RATTITUDE: "RATTITUDE"}
 
 
 def custom_mode_of(main: int, sub: int) -> int:

@@ -1,5 +1,6 @@
 """Navigation behaviours -> Setpoint: idle, hold, take-off, land, go-to (mission legs, reposition,
-RTL legs), offboard; the land (ground-contact) detector. No I/O, no mode logic: the commander
+RTL legs), offboard (positions, velocities, accelerations, attitude or body-rate targets), manual
+(POSCTL and ALTCTL sticks, fc/manual.py); the land (ground-contact) detector. No I/O, no mode logic: the commander
 decides *which* behaviour runs, this module decides *where* the vehicle should be (missions:
 fc/mission_runner.py; return to launch: fc/rtl.py).
 
@@ -13,12 +14,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from fc import manual as MAN
 from fc.geometry import wrap_pi
-from fc.messages import Setpoint, StateEstimate
+from fc.messages import ATT_ANGLE, ATT_NONE, ManualControl, Setpoint, StateEstimate
 
 NAN = math.nan
 
 IDLE, HOLD, TAKEOFF, LAND, GOTO, OFFBOARD = "IDLE", "HOLD", "TAKEOFF", "LAND", "GOTO", "OFFBOARD"
+MANUAL = "MANUAL"  # POSCTL / ALTCTL sticks
+POSCTL_KIND, ALTCTL_KIND = "POSCTL", "ALTCTL"
 
 # how far the take-off / landing ramps may run ahead of the vehicle, m
 CLIMB_LEAD_M = 1.0
@@ -36,7 +40,8 @@ def finite(*vals: float) -> bool:
 
 @dataclass(slots=True)
 class OffboardTarget:
-    """The last offboard setpoint, resolved to absolute local NED at reception."""
+    """The last offboard setpoint, resolved to absolute local NED at reception (any kind: position,
+    velocity, acceleration, attitude or body rates; ``time_us`` is what the offboard-loss timer reads)."""
 
     x: float = NAN
     y: float = NAN
@@ -44,9 +49,26 @@ class OffboardTarget:
     vx: float = NAN
     vy: float = NAN
     vz: float = NAN
+    ax: float = NAN  # m/s^2 NED
+    ay: float = NAN
+    az: float = NAN
     yaw: float = NAN
     yaw_rate: float = NAN
+    att_mode: int = ATT_NONE  # ATT_ANGLE / ATT_RATE: SET_ATTITUDE_TARGET
+    roll: float = 0.0  # rad (ATT_ANGLE)
+    pitch: float = 0.0
+    rate_p: float = 0.0  # rad/s body (ATT_RATE)
+    rate_q: float = 0.0
+    rate_r: float = 0.0
+    thrust: float = NAN  # normalised 0..1; NaN: the fc holds the altitude
     time_us: int = -1
+
+    def clear_attitude(self) -> None:
+        self.att_mode = ATT_NONE
+        self.thrust = NAN
+
+    def clear_position(self) -> None:
+        self.x = self.y = self.z = self.vx = self.vy = self.vz = self.ax = self.ay = self.az = NAN
 
 
 class Navigator:
@@ -60,6 +82,8 @@ class Navigator:
         self.ground_time = 0.0  # s the ground-contact conditions have held (land detector)
         self._descent_seen = False  # LAND: the descent has been under way (|vz| above LNDMC_Z_VEL_MAX)
         self.offboard = OffboardTarget()
+        self.sticks = ManualControl()  # the last MANUAL_CONTROL (the commander validates and fills it)
+        self.manual_kind = POSCTL_KIND
         # target / ramp state
         self._x = self._y = self._z = self._yaw = NAN
         self._zr = NAN  # ramped z
@@ -165,6 +189,20 @@ class Navigator:
         self.reached = False
         self.ground_time = 0.0
 
+    def start_manual(self, est: StateEstimate, kind: str) -> None:
+        """POSCTL / ALTCTL: the sticks fly (``kind`` POSCTL_KIND or ALTCTL_KIND)."""
+        self._yaw = est.yaw
+        self.behaviour = MANUAL
+        self.manual_kind = kind
+        self.reached = False
+        self.ground_time = 0.0
+
+    def manual_climb(self) -> float:
+        """The vertical velocity (NED m/s) the throttle stick asks for now (lift-off test)."""
+        st = self.store
+        return MAN.vertical_velocity(self.sticks.throttle, st.get("MPC_Z_VEL_MAX_UP"), st.get("MPC_Z_VEL_MAX_DN"),
+                                     st.get("MPC_HOLD_DZ"), st.get("MPC_Z_MAN_EXPO"))
+
     @property
     def target(self) -> tuple[float, float, float]:
         return self._x, self._y, self._z
@@ -178,6 +216,10 @@ class Navigator:
         sp.vx = sp.vy = sp.vz = NAN
         sp.yaw_rate = NAN
         sp.max_speed_xy = NAN
+        if sp.att_mode or sp.ax == sp.ax or sp.ay == sp.ay or sp.az == sp.az:
+            sp.ax = sp.ay = sp.az = NAN
+            sp.att_mode = ATT_NONE
+            sp.thrust = NAN
         b = self.behaviour
         if b == IDLE:
             sp.idle = True
@@ -211,23 +253,72 @@ class Navigator:
             self._goto_step(dt, est, sp)
         elif b == OFFBOARD:
             ob = self.offboard
-            sp.x, sp.y, sp.z = ob.x, ob.y, ob.z
-            sp.vx, sp.vy, sp.vz = ob.vx, ob.vy, ob.vz
-            # an axis with neither position nor velocity holds where it was
-            if not math.isfinite(sp.x) and not math.isfinite(sp.vx):
-                sp.vx = 0.0
-            if not math.isfinite(sp.y) and not math.isfinite(sp.vy):
-                sp.vy = 0.0
-            if not math.isfinite(sp.z) and not math.isfinite(sp.vz):
-                sp.vz = 0.0
-            if math.isfinite(ob.yaw):
-                self._yaw = ob.yaw
-            elif math.isfinite(ob.yaw_rate):
-                self._yaw = wrap_pi(self._yaw + ob.yaw_rate * dt)
-            sp.yaw = self._yaw
-            sp.yaw_rate = ob.yaw_rate
+            m = ob.att_mode
+            if m:  # SET_ATTITUDE_TARGET: the attitude (or the body rates) and perhaps the collective
+                sp.x = sp.y = sp.z = NAN
+                sp.vx = sp.vy = sp.vz = 0.0  # (the altitude law holds the altitude when thrust is NaN)
+                sp.att_mode = m
+                sp.thrust = ob.thrust
+                if m == ATT_ANGLE:
+                    sp.roll, sp.pitch = ob.roll, ob.pitch
+                    self._yaw = ob.yaw
+                    sp.yaw = ob.yaw
+                    sp.yaw_rate = ob.yaw_rate
+                else:
+                    sp.rate_p, sp.rate_q, sp.rate_r = ob.rate_p, ob.rate_q, ob.rate_r
+                    self._yaw = est.yaw
+                    sp.yaw = NAN
+            else:
+                sp.x, sp.y, sp.z = ob.x, ob.y, ob.z
+                sp.vx, sp.vy, sp.vz = ob.vx, ob.vy, ob.vz
+                sp.ax, sp.ay, sp.az = ob.ax, ob.ay, ob.az
+                # an axis with neither position, velocity nor acceleration holds where it was
+                if not math.isfinite(sp.x) and not math.isfinite(sp.vx) and not math.isfinite(sp.ax):
+                    sp.vx = 0.0
+                if not math.isfinite(sp.y) and not math.isfinite(sp.vy) and not math.isfinite(sp.ay):
+                    sp.vy = 0.0
+                if not math.isfinite(sp.z) and not math.isfinite(sp.vz) and not math.isfinite(sp.az):
+                    sp.vz = 0.0
+                if math.isfinite(ob.yaw):
+                    self._yaw = ob.yaw
+                elif math.isfinite(ob.yaw_rate):
+                    self._yaw = wrap_pi(self._yaw + ob.yaw_rate * dt)
+                sp.yaw = self._yaw
+                sp.yaw_rate = ob.yaw_rate
+        elif b == MANUAL:
+            self._manual_step(est, sp)
         self._land_detector(dt, est, sp, thrust_ratio)
         return sp
+
+    def _manual_step(self, est: StateEstimate, sp: Setpoint) -> None:
+        """POSCTL / ALTCTL (fc/manual.py): velocity commands from the sticks (centred: brake and hold,
+        the reference stops and stays), or ALTCTL's tilt with the altitude law on the throttle's
+        climb rate. The heading is a yaw-rate command (released: the reference holds where it
+        stops); the navigator's kept heading follows the vehicle for the modes after this one."""
+        st = self.store
+        m = self.sticks
+        dz = st.get("MPC_HOLD_DZ")
+        vz_up, vz_dn = st.get("MPC_Z_VEL_MAX_UP"), st.get("MPC_Z_VEL_MAX_DN")
+        yr_max = math.radians(st.get("MPC_MAN_Y_MAX"))
+        if self.manual_kind == POSCTL_KIND:
+            vx, vy, vz, yr = MAN.position_velocity(m.pitch, m.roll, m.throttle, m.yaw, est.yaw,
+                                                   st.get("MPC_VEL_MANUAL"), vz_up, vz_dn, yr_max, dz,
+                                                   st.get("MPC_XY_MAN_EXPO"), st.get("MPC_Z_MAN_EXPO"),
+                                                   st.get("MPC_YAW_EXPO"))
+            sp.vx, sp.vy = vx, vy
+        else:
+            roll, pitch = MAN.altitude_tilt(m.pitch, m.roll, math.radians(st.get("MPC_MAN_TILT_MAX")))
+            sp.att_mode = ATT_ANGLE
+            sp.roll, sp.pitch = roll, pitch
+            sp.thrust = NAN
+            sp.vx = sp.vy = 0.0
+            vz = MAN.vertical_velocity(m.throttle, vz_up, vz_dn, dz, st.get("MPC_Z_MAN_EXPO"))
+            yr = MAN.expo_deadzone(m.yaw, st.get("MPC_YAW_EXPO"), dz) * yr_max
+        sp.x = sp.y = sp.z = NAN
+        sp.vz = vz
+        sp.yaw = NAN
+        sp.yaw_rate = yr
+        self._yaw = est.yaw
 
     def _goto_step(self, dt: float, est: StateEstimate, sp: Setpoint) -> None:
         ux, uy, uz = self._u
@@ -270,6 +361,17 @@ class Navigator:
         never counts."""
         if self.behaviour == TAKEOFF:
             self.ground_time = 0.0
+            return
+        if sp.att_mode and sp.thrust == sp.thrust:
+            # the user owns the collective (offboard attitude / rates): ground contact is thrust
+            # below CONTACT_T_THR of hover with no vertical movement (PX4's minimal thrust and no
+            # vertical motion), never low thrust alone: the user may descend fast on purpose
+            zv = self.store.get("LNDMC_Z_VEL_MAX")
+            if (thrust_ratio < CONTACT_T_THR and -zv < est.vz < zv
+                    and math.hypot(est.vx, est.vy) < self.store.get("LNDMC_XY_VEL_MAX")):
+                self.ground_time += dt
+            else:
+                self.ground_time = 0.0
             return
         if math.isfinite(sp.z):
             pushing_down = sp.z - est.z > CONTACT_ERR_M

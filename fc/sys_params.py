@@ -8,6 +8,7 @@ start (PX4: after a reboot).
 """
 from __future__ import annotations
 
+from fc.manual import PARAMS as _MANUAL
 from fc.params import ParamDef
 
 AUTOSTART = {"x": 4001, "plus": 5001}  # PX4 ROMFS airframes 4001_quad_x, 5001_quad_+
@@ -57,14 +58,19 @@ PARAMS: list[ParamDef] = [
     ParamDef("PD_GRIPPER_EN", 1, 0, 1, "", "Payload gripper enabled (HIL channel 8; QGroundControl shows its "
              "grab / release buttons when non-zero)", type="INT32", group="Payload Deliverer",
              values=((0, "Disabled"), (1, "Enabled"))),
-    ParamDef("COM_RC_IN_MODE", 3, 0, 4, "", "Manual control input: 0 RC only, 1 MAVLink (MANUAL_CONTROL) only, "
-             "2 RC and MAVLink with fallback, 3 RC or MAVLink, the first kept, 4 none (PX4's)", type="INT32",
-             group="Commander"),
-    ParamDef("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s", "Manual control loss: no MANUAL_CONTROL for this long while "
-             "a manual mode flies it triggers NAV_RCL_ACT (PX4's)", group="Commander"),
-    ParamDef("NAV_RCL_ACT", 2, 0, 3, "", "Manual control loss action: 0 disabled, 1 HOLD, 2 RTL, 3 LAND "
-             "(PX4's values; its 5 terminate and 6 disarm are not offered)", type="INT32", group="Commander"),
+    ParamDef("COM_RC_IN_MODE", 3, 0, 4, "", "Manual control input: 0 RC only (no RC receiver here: MANUAL_CONTROL "
+             "ignored), 1 MAVLink (MANUAL_CONTROL) only, 2 RC and MAVLink with fallback (any MAVLink source), "
+             "3 RC or MAVLink, the first source kept until it is lost, 4 none: manual control disabled (PX4's)",
+             type="INT32", group="Commander",
+             values=((0, "RC only"), (1, "MAVLink only"), (2, "RC and MAVLink with fallback"),
+                     (3, "RC or MAVLink, keep first"), (4, "Disable manual control"))),
+    ParamDef("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s", "Manual control loss: no MANUAL_CONTROL for this long (simulated "
+             "time) while POSCTL or ALTCTL flies on it triggers NAV_RCL_ACT (PX4's)", group="Commander"),
+    ParamDef("NAV_RCL_ACT", 2, 0, 3, "", "Manual control loss action in POSCTL / ALTCTL: 1 HOLD, 2 RTL (LAND without "
+             "home), 3 LAND; 0 'disabled' holds too (a manual mode cannot fly without sticks; PX4 falls back "
+             "likewise). PX4's 5 terminate and 6 disarm are not offered", type="INT32", group="Commander",
+             values=((0, "Disabled (HOLD)"), (1, "Hold mode"), (2, "Return mode"), (3, "Land mode"))),
     ParamDef("COM_LOW_BAT_ACT", 0, 0, 3, "", "Low battery action: 0 warning, 2 LAND at critical, 3 RTL at "
              "critical and LAND at emergency (PX4's values)", type="INT32", group="Commander"),
-    *_CAL, *_RC, *_OTHER,
+    *_MANUAL, *_CAL, *_RC, *_OTHER,
 ]

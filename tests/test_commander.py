@@ -56,8 +56,9 @@ def test_custom_mode_layout():
     assert C.custom_mode_of(4, 3) == (4 << 16) | (3 << 24) == 50593792
     assert C.custom_mode_of(6, 0) == 6 << 16
     assert C.MODES == {"HOLD": (4, 3), "TAKEOFF": (4, 2), "LAND": (4, 6), "MISSION": (4, 4),
-                       "RTL": (4, 5), "OFFBOARD": (6, 0)}
-    assert C.parse_mode_name("loiter") == (4, 3) and C.parse_mode_name("POSCTL") is None
+                       "RTL": (4, 5), "OFFBOARD": (6, 0), "POSCTL": (3, 0), "ALTCTL": (2, 0)}
+    assert C.parse_mode_name("loiter") == (4, 3) and C.parse_mode_name("POSCTL") == (3, 0)
+    assert C.parse_mode_name("ACRO") is None
 
 
 def test_boot_state(rig):
@@ -230,7 +231,7 @@ def test_disarm_in_air_needs_force(rig):
 
 
 def test_unsupported_modes_denied(rig):
-    for main, name in ((3, "POSCTL"), (2, "ALTCTL"), (1, "MANUAL")):
+    for main, name in ((1, "MANUAL"), (5, "ACRO"), (7, "STABILIZED")):
         res, why = rig.c.set_mode(main, 0, rig.t)
         assert res == C.DENIED and name in why
     assert rig.c.set_mode(4, 1, rig.t)[0] == C.DENIED  # AUTO.READY

@@ -349,6 +349,75 @@ class AltitudeAsmc(Tunable):
         self.tilt_clamped = tilt_clamped
         return u1
 
+    def follow(self, u1: float, z: float, dz: float, cc: float, dt: float, a_up: float = math.nan) -> float:
+        """The collective is the user's (offboard attitude / rate targets with a thrust): ``u1`` (N)
+        passes through, clamped to [0, thrust_max] (PX4 passes the normalised thrust to the
+        allocator; no MPC_THR_MIN, no output filter). The law's surface and eq. (20)'s gradient are
+        idle: with no altitude reference S means nothing, so m_hat is not adapted from it. The
+        identifier keeps running (its model ``a + g = (T + F - k_d v) / m`` holds whoever sets T,
+        and a pilot's thrust changes excite it), with the same gating as in :meth:`update`:
+        airborne, above ID_IN_AIR_M, U1 not at a limit, the tilt compensation and the mixer not
+        saturated. The output state is left at ``u1``, so the law resumes from it (z up, m)."""
+        self._running = True
+        if self._slewing:
+            self._slew(dt)
+        u1_sat = False
+        tm = self.thrust_max
+        if u1 < 0.0:
+            u1 = 0.0
+            u1_sat = True
+        elif u1 > tm:
+            u1 = tm
+            u1_sat = True
+        tilt_clamped = cc < COS_TILT_MIN
+        if tilt_clamped:
+            cc = COS_TILT_MIN
+        free = self.adapt_enabled and not u1_sat and not tilt_clamped and not self.thrust_limited
+        self.dm_hat = 0.0
+        self.adapting = False
+        if self.id_en and a_up - a_up == 0.0:
+            if dt != self._dt_id:
+                self._dt_id = dt
+                self._k_lag = 1.0 - math.exp(-dt / self.motor_tau) if self.motor_tau > 0.0 else 1.0
+            u_prev = self.u1
+            n_cmd = math.sqrt(u_prev / tm) if u_prev > 0.0 else 0.0
+            n = self._n_act = self._n_act + (n_cmd - self._n_act) * self._k_lag
+            ta = self._t_act = tm * n * n
+            if not self.adapt_enabled:
+                self.in_air = False
+            elif z > ID_IN_AIR_M:
+                self.in_air = True
+            if free and self.in_air and a_up != self._a_last:
+                self._acc_x += ta * cc
+                self._acc_y += a_up
+                self._acc_v += self._dz_prev
+                self._acc_n += 1
+                self._acc_t += dt
+                if self._acc_t >= ID_PERIOD_S - 1e-9:
+                    k = self._acc_n
+                    # s = 0: the composite tracking term (eq. 20's gradient) has nothing to say
+                    self._identify(self._acc_x / k, self._acc_y / k + G, self._acc_v / k, 0.0, G, self._acc_t, k)
+                    self._acc_x = self._acc_y = self._acc_v = self._acc_t = 0.0
+                    self._acc_n = 0
+                self.adapting = True
+            else:
+                self._acc_x = self._acc_y = self._acc_v = self._acc_t = 0.0
+                self._acc_n = 0
+            self._a_last = a_up
+        self.s = self.e = self.de = 0.0
+        self.w = G
+        self._dz_prev = dz
+        self.u1 = u1
+        self.u1_sat = u1_sat
+        self.tilt_clamped = tilt_clamped
+        return u1
+
+    def resume(self) -> None:
+        """The law takes the collective back (after :meth:`follow`): its output filter continues
+        from the last collective, m_hat, F_hat and the identifier are kept."""
+        self.s = self.e = self.de = 0.0
+        self.w = G
+
     def _identify(self, thrust_v: float, f_up: float, v_up: float, s: float, w: float, dt: float,
                   n: int = 1) -> None:
         """One recursive least-squares (Kalman) step on the vertical dynamics

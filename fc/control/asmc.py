@@ -259,5 +259,86 @@ class AsmcController(Tunable):
         self._publish()
         return w
 
+    # -- attitude ownership (offboard attitude / rate targets, ALTCTL) -------------------------
+    def _vertical(self, est, ref, thrust: float, dt: float) -> float:
+        """The collective: the user's ``thrust`` (N) through :meth:`AltitudeAsmc.follow`, or (NaN)
+        the altitude law on the reference, as in :meth:`update`."""
+        cc = _cos(est.roll) * _cos(est.pitch)
+        alt = self.alt
+        alt.thrust_limited = self.feedback.thrust_cut
+        self.att.freeze_i = self.feedback.rp_cut
+        if thrust == thrust:
+            return alt.follow(thrust, -est.z, -est.vz, cc, dt, est.az_up)
+        return alt.update(-est.z, -est.vz, -ref.z, -ref.vz, -ref.az, cc, dt, est.az_up)
+
+    def _hold_xy(self, est) -> None:
+        """While the attitude is owned the horizontal loop is open: its integral is kept (a wind
+        learnt before still holds when the loop closes again), its derivative state follows."""
+        self._vx0 = est.vx
+        self._vy0 = est.vy
+        self._p_last = est.p
+        self._q_last = est.q
+        self._r_last = est.r
+        self.acc_sp_x = self.acc_sp_y = 0.0
+        self.tilt_limited = False
+
+    def update_attitude(self, est: StateEstimate, ref: Reference, roll: float, pitch: float, thrust: float,
+                        dt: float) -> Wrench:
+        """Attitude control: the attitude SMC flies ``roll`` / ``pitch`` (rad FRD, already within
+        the tilt the caller allows) and the heading of the reference (``ref.yaw`` with its rate and
+        acceleration); the collective is ``thrust`` (N) or, NaN, the altitude law on ``ref``
+        (ALTCTL). The horizontal loop is open."""
+        dt = self._begin_step(est, ref, dt)
+        if dt < 0.0 or (roll + pitch) - (roll + pitch) != 0.0:
+            self.input_fault = True
+            return self.wrench
+        u1 = self._vertical(est, ref, thrust, dt)
+        self._hold_xy(est)
+        self.roll_c = roll
+        self.pitch_c = pitch
+        att = self.att
+        att.update(est, roll, pitch, ref.yaw, ref.yaw_rate, ref.yaw_acc, self.feedback.omega_bar, dt)
+        w = self.wrench
+        w.thrust = u1
+        w.tx = att.tx
+        w.ty = att.ty
+        w.tz = att.tz
+        self._publish()
+        return w
+
+    def update_rates(self, est: StateEstimate, ref: Reference, p: float, q: float, r: float, thrust: float,
+                     dt: float) -> Wrench:
+        """Body-rate control: the attitude SMC's rate law (:meth:`AttitudeSmc.update_rates`) on
+        ``p, q, r`` (rad/s FRD); the collective as in :meth:`update_attitude`."""
+        dt = self._begin_step(est, ref, dt)
+        if dt < 0.0 or (p + q + r) - (p + q + r) != 0.0:
+            self.input_fault = True
+            return self.wrench
+        u1 = self._vertical(est, ref, thrust, dt)
+        self._hold_xy(est)
+        self.roll_c = est.roll
+        self.pitch_c = est.pitch
+        att = self.att
+        att.update_rates(est, p, q, r, self.feedback.omega_bar, dt)
+        w = self.wrench
+        w.thrust = u1
+        w.tx = att.tx
+        w.ty = att.ty
+        w.tz = att.tz
+        self._publish()
+        return w
+
+    def resume(self, est: StateEstimate, thrust: float | None = None) -> None:
+        """The position loops take over again (from attitude or rate control): the altitude law
+        continues from the collective that was flying (``thrust``, N: its output filter starts
+        there), every estimate (m_hat, F_hat, the identifier, the horizontal integral, the
+        attitude observer) is kept. The reference is the chain's to re-seed."""
+        alt = self.alt
+        alt.resume()
+        if thrust is not None and thrust - thrust == 0.0:
+            alt.u1 = thrust
+        if est is not None and (est.vx + est.vy) - (est.vx + est.vy) == 0.0:
+            self._vx0, self._vy0 = est.vx, est.vy
+
 
 __all__ = ["AsmcController"]

@@ -148,10 +148,17 @@ class AttitudeSmc(Tunable):
         self._txf = self._tyf = self._tzf = 0.0
         self.tx = self.ty = self.tz = 0.0
         self.freeze_i = False  # set by the caller while the mixer cuts roll/pitch/yaw (anti-windup)
+        # rate mode (update_rates): integrals of the body-rate errors, rad (the body angle by which
+        # the vehicle lags the integrated rate command), and the rate set-points
+        self.eb_p = self.eb_q = self.eb_r = 0.0
+        self.p_d = self.q_d = self.r_d = 0.0
+        self.rate_mode = False
 
     def update(self, est, roll_c: float, pitch_c: float, yaw_d: float, yaw_rate_d: float,
                yaw_acc_d: float, omega_bar: float, dt: float) -> None:
         self._running = True
+        if self.rate_mode:  # back from body-rate control: the set-point filter starts at the attitude
+            self._leave_rate_mode(est)
         if self._slewing:
             self._slew(dt)
         # set-point filter: critically damped wn^2/(s+wn)^2, semi-implicit (as the reference
@@ -262,6 +269,98 @@ class AttitudeSmc(Tunable):
         self.ddroll_d = ddroll
         self.ddpitch_d = ddpitch
         self.ddyaw_d = yaw_acc_d
+
+    def _leave_rate_mode(self, est) -> None:
+        """Seed the roll / pitch set-point filter with the attitude and body rates of now (body rates
+        stand for the Euler rates here, as everywhere in this law), so that the first attitude
+        set-point after body-rate control is approached from where the vehicle is."""
+        self.rate_mode = False
+        roll, pitch = est.roll, est.pitch
+        if (roll + pitch + est.p + est.q) - (roll + pitch + est.p + est.q) == 0.0:
+            self._r, self._dr = roll, est.p
+            self._p, self._dp = pitch, est.q
+        self.eb_p = self.eb_q = self.eb_r = 0.0
+
+    def update_rates(self, est, p_d: float, q_d: float, r_d: float, omega_bar: float, dt: float) -> None:
+        """Body-rate control (offboard SET_ATTITUDE_TARGET with rates): the same sliding-mode law per
+        body axis on the rate error ``ew = w - w_d`` with the integral of that error, ``e_b``, in the
+        place of the angle error (e_b is the angle by which the vehicle lags the integrated rate
+        command), so the loop is the attitude loop's own (stiffness ``lam K``, damping ``lam + K``
+        on the rate, the switching term and the disturbance observer):
+
+            S = ew + lam e_b,    v = -lam ew - K S - eta sat(S / Phi) - d_hat
+
+        and the torques as in :meth:`update`. ``e_b`` is clamped to the surface that holds
+        SMC_*_I_LIM (anti-windup) and frozen while the mixer cuts roll / pitch (``freeze_i``). The
+        set-point derivative is not fed forward (rate commands arrive as steps). rad/s, FRD."""
+        self._running = True
+        if self._slewing:
+            self._slew(dt)
+        self.rate_mode = True
+        p = est.p
+        q = est.q
+        r = est.r
+        Ixx = self.Ixx
+        Iyy = self.Iyy
+        Izz = self.Izz
+        jo = self.gyro_ff * self.Jr * omega_bar
+        if self._do_b_rp > 0.0 or self._do_b_y > 0.0:
+            self._observe(p, q, r, Ixx, Iyy, Izz, self.Jr * omega_bar, dt)
+        frz = self.freeze_i
+        lam = self.lam_rp
+        k = self.k_rp
+        eta = self._eta_rp
+        iphi = self._iphi_rp
+        lim = self._smax_rp / lam
+        # roll
+        ew = p - p_d
+        eb = self.eb_p
+        if not frz:
+            eb += ew * dt
+            eb = lim if eb > lim else (-lim if eb < -lim else eb)
+            self.eb_p = eb
+        s = ew + lam * eb
+        x = s * iphi
+        sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+        self.tx = Ixx * (-lam * ew - k * s - eta * sat - self.d_roll) - (Iyy - Izz) * q * r - jo * q
+        self.s_roll = s
+        self.e_roll = eb
+        # pitch
+        ew = q - q_d
+        eb = self.eb_q
+        if not frz:
+            eb += ew * dt
+            eb = lim if eb > lim else (-lim if eb < -lim else eb)
+            self.eb_q = eb
+        s = ew + lam * eb
+        x = s * iphi
+        sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+        self.ty = Iyy * (-lam * ew - k * s - eta * sat - self.d_pitch) - (Izz - Ixx) * p * r + jo * p
+        self.s_pitch = s
+        self.e_pitch = eb
+        # yaw
+        lam = self.lam_y
+        lim = self._smax_y / lam
+        ew = r - r_d
+        eb = self.eb_r
+        if not frz:
+            eb += ew * dt
+            eb = lim if eb > lim else (-lim if eb < -lim else eb)
+            self.eb_r = eb
+        s = ew + lam * eb
+        x = s * self._iphi_y
+        sat = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+        self.tz = Izz * (-lam * ew - self.k_y * s - self._eta_y * sat - self.d_yaw) - (Ixx - Iyy) * p * q
+        self.s_yaw = s
+        self.e_yaw = eb
+        # the attitude set-points follow the vehicle (logs; and no step when attitude control resumes)
+        self.roll_d = est.roll
+        self.pitch_d = est.pitch
+        self.yaw_d = est.yaw
+        self.droll_d = self.p_d = p_d
+        self.dpitch_d = self.q_d = q_d
+        self.dyaw_d = self.r_d = r_d
+        self.ddroll_d = self.ddpitch_d = self.ddyaw_d = 0.0
 
     def _observe(self, p: float, q: float, r: float, Ixx: float, Iyy: float, Izz: float, jo: float,
                  dt: float) -> None:

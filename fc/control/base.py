@@ -54,3 +54,20 @@ class Controller(Protocol):
               thrust: float | None = None) -> None: ...
 
     def update(self, est: StateEstimate, ref: Reference, dt: float) -> Wrench: ...
+
+    # attitude ownership: a user (offboard SET_ATTITUDE_TARGET, ALTCTL's sticks) gives the attitude
+    # or the body rates, and perhaps the collective; the chain calls these instead of update()
+    def update_attitude(self, est: StateEstimate, ref: Reference, roll: float, pitch: float, thrust: float,
+                        dt: float) -> Wrench:
+        """Fly ``roll`` / ``pitch`` (rad, FRD Euler) and the reference's heading (``ref.yaw`` with
+        rate and acceleration); collective ``thrust`` (N), or NaN: the controller's altitude law on
+        ``ref`` (ALTCTL). The horizontal loop is open (its integrals kept)."""
+
+    def update_rates(self, est: StateEstimate, ref: Reference, p: float, q: float, r: float, thrust: float,
+                     dt: float) -> Wrench:
+        """Fly the body rates ``p, q, r`` (rad/s, FRD); the collective as in update_attitude."""
+
+    def resume(self, est: StateEstimate, thrust: float | None = None) -> None:
+        """update() takes over again after update_attitude / update_rates: start the outer loops at
+        the current state with the collective ``thrust`` (N) that was flying, keep every estimate
+        (mass, hover thrust, integrals, observers)."""

@@ -11,7 +11,15 @@ otherwise every host would have to repeat:
   axis cuts) through its ``feedback`` for the next step (anti-windup, gyroscopic term);
 * FC_CTRL changes: applied at once on the ground; in flight with a bumpless hand-over (the new
   controller starts from the current state with the old controller's thrust);
-* ``adapt_enabled`` of the controller follows the ``adapt`` argument (the commander's land detector).
+* ``adapt_enabled`` of the controller follows the ``adapt`` argument (the commander's land detector);
+* attitude ownership (``Setpoint.att_mode``: offboard attitude / rate targets, ALTCTL): the
+  controller's ``update_attitude`` / ``update_rates`` fly the attitude (or body rates) given, with
+  the normalised ``Setpoint.thrust`` mapped to U1 = thrust x the airframe's thrust_max (what PX4's
+  allocator does with a thrust model matched to the rotors; the mixer here inverts the square law
+  exactly), or NaN: the controller's altitude law. Meanwhile the horizontal reference (and the
+  vertical one while the user owns the collective, and the heading in rate control) waits at the
+  vehicle, and when the position loops take over again the controller ``resume``s from the
+  collective that was flying: no step either way.
 
 Controllers are built from :data:`CONTROL_LAWS` (FC_CTRL value -> name, factory) and used only
 through :class:`fc.control.base.Controller`: the chain never asks which one it has.
@@ -22,7 +30,7 @@ import weakref
 from collections.abc import Callable
 
 from fc.airframe import Vehicle
-from fc.messages import Setpoint, StateEstimate
+from fc.messages import ATT_ANGLE, ATT_RATE, Setpoint, StateEstimate
 from fc.params import ParamDef
 
 from ._tunable import _listener
@@ -60,6 +68,8 @@ class ControlChain:
         self.flying = False  # True while the controller is in the loop (armed, not idle)
         self._spin_arm = store.get("MOT_SPIN_ARM")
         self._want = self.ctrl
+        self._owned = False  # the last step flew a user's attitude / rates (update_attitude / update_rates)
+        self._owned_thrust = False  # ... and the user's collective
         store.subscribe(_listener(weakref.ref(self)))  # weak: a dropped chain is not kept alive
 
     def _controller(self, value: float) -> Controller:
@@ -104,13 +114,54 @@ class ControlChain:
             a.thrust = a.tx = a.ty = a.tz = 0.0
             self.saturated = False
             self.flying = False
+            self._owned = self._owned_thrust = False
             return u
         if self._want is not self.ctrl:
             self._select(est, True)
         ctrl = self.ctrl
-        ref = self.refgen.update(sp, est, dt)
+        refgen = self.refgen
+        ref = refgen.update(sp, est, dt)
         ctrl.adapt_enabled = adapt
-        wr = ctrl.update(est, ref, dt)
+        m = sp.att_mode
+        if m:
+            wr = self._owned_step(sp, est, ref, dt, m)
+        else:
+            if self._owned:  # the position loops take over again
+                self._owned = False
+                if self._owned_thrust:
+                    self._owned_thrust = False
+                    refgen.follow(est, xy=True, z=True)
+                    ctrl.resume(est, self.mixer.achieved.thrust)
+                else:
+                    refgen.follow(est, xy=True)
+                    ctrl.resume(est, None)
+                ref = refgen.update(sp, est, dt)
+            wr = ctrl.update(est, ref, dt)
         self.saturated = self.mixer.mix(wr, u)
         self.flying = True
         return u
+
+    def _owned_step(self, sp: Setpoint, est: StateEstimate, ref, dt: float, m: int):
+        """One step with the attitude (ATT_ANGLE) or the body rates (ATT_RATE) the user's; see the
+        module docstring."""
+        t = sp.thrust
+        if t == t:
+            thrust = t * self.vehicle.thrust_max
+            z = True
+        else:
+            thrust = t  # NaN: the altitude law on the reference
+            z = False
+        ctrl = self.ctrl
+        if self._owned_thrust and not z:  # the altitude law takes the collective back (ALTCTL after
+            self.refgen.follow(est, xy=False, z=True)  # an attitude target with thrust)
+            ctrl.resume(est, self.mixer.achieved.thrust)
+            ref = self.refgen.ref
+        self._owned = True
+        self._owned_thrust = z
+        if m == ATT_RATE:
+            self.refgen.follow(est, xy=True, z=z, yaw=True)
+            return ctrl.update_rates(est, ref, sp.rate_p, sp.rate_q, sp.rate_r, thrust, dt)
+        if m == ATT_ANGLE:
+            self.refgen.follow(est, xy=True, z=z)
+            return ctrl.update_attitude(est, ref, sp.roll, sp.pitch, thrust, dt)
+        return ctrl.update(est, ref, dt)  # (an unknown mode: the position loops)

@@ -425,3 +425,165 @@ class PidController(Tunable):
         self.u1 = u1
         self.e_z = ref.z - z  # altitude error in the paper's z-up sense: (-z) - (-z_ref)
         return w
+
+    # -- attitude ownership (offboard attitude / rate targets, ALTCTL) --------------------------
+    # update() inlines all of this for speed; these paths run only while a user owns the attitude
+    def _pre(self, est, dt: float) -> None:
+        if dt != self._dt:
+            self._dt = dt
+            self._al_v = 1.0 - _exp(-TWO_PI * self.veld_lp * dt)
+            self._al_d = 1.0 - _exp(-TWO_PI * self.dterm_hz * dt)
+        ach = self.feedback.achieved
+        t_last = ach.thrust if ach is not None else self.wrench.thrust
+        z, vx, vy, vz = est.z, est.vx, est.vy, est.vz
+        hte = self.hte
+        fused = hte.update(dt, True, not self.adapt_enabled, -z, vz, _sqrt(vx * vx + vy * vy),
+                           est.az_up, t_last * _cos(est.roll) * _cos(est.pitch) / self.thrust_max)
+        self.hte_fused = fused
+        if fused and hte.valid and self.use_hte:
+            h = hte.hover_thrust
+            if h != self.hover_thrust:
+                h = 0.05 if h < 0.05 else (0.9 if h > 0.9 else h)
+                iz = self.iz + (h - self.hover_thrust) * (G / h)
+                self.iz = G if iz > G else (-G if iz < -G else iz)
+                self.hover_thrust = h
+                self.m_nom = h * self.thrust_max / G
+        # the horizontal loop is open: its integrals are kept, its derivative states follow
+        self._vx0 = vx
+        self._vy0 = vy
+
+    def _collective(self, est, ref, thrust: float, cos_tilt: float, dt: float) -> float:
+        """The user's collective (N, clamped to [0, thrust_max]), or (NaN) PX4's vertical cascade on
+        the reference with the tilt ``cos_tilt`` of the attitude set-point (ALTCTL)."""
+        tm = self.thrust_max
+        if thrust == thrust:
+            u1 = 0.0 if thrust < 0.0 else (tm if thrust > tm else thrust)
+            self._vz0 = est.vz
+            self.u1 = u1
+            self.e_z = 0.0
+            return u1
+        z, vz = est.z, est.vz
+        vsz = ref.vz + self.kp_z * (ref.z - z)
+        if vsz < -self.vz_up:
+            vsz = -self.vz_up
+        elif vsz > self.vz_dn:
+            vsz = self.vz_dn
+        vdz = self._vdz + self._al_v * ((vz - self._vz0) / dt - self._vdz)
+        self._vdz = vdz if (vdz > TINY or vdz < -TINY) else 0.0
+        self._vz0 = vz
+        evz = vsz - vz
+        az = ref.az + self.kv_z * evz + self.iz - self.kd_z * self._vdz
+        self._az_last = az
+        if cos_tilt < 0.5:
+            cos_tilt = 0.5
+        u1 = self.m_nom * (G - az) / cos_tilt
+        u1_min = self.thr_min * tm
+        at_min = u1 <= u1_min
+        at_max = u1 >= tm
+        if at_min:
+            u1 = u1_min
+        elif at_max:
+            u1 = tm
+        if not ((at_min and evz >= 0.0) or (at_max and evz <= 0.0)):
+            iz = self.iz + self.ki_z * evz * dt
+            self.iz = G if iz > G else (-G if iz < -G else iz)
+        self.u1 = u1
+        self.e_z = ref.z - z
+        return u1
+
+    def _rate_loop(self, est, ps: float, qs: float, rs: float, dt: float) -> None:
+        """PX4's rate PID (as in update) on the body-rate set-points (rad/s): fills the wrench torques."""
+        p, q, r = est.p, est.q, est.r
+        idt = 1.0 / dt
+        ald = self._al_d
+        dp = self._dp + ald * ((p - self._p0) * idt - self._dp)
+        dq = self._dq + ald * ((q - self._q0) * idt - self._dq)
+        dr = self._dr + ald * ((r - self._r0) * idt - self._dr)
+        self._dp = dp if (dp > TINY or dp < -TINY) else 0.0
+        self._dq = dq if (dq > TINY or dq < -TINY) else 0.0
+        self._dr = dr if (dr > TINY or dr < -TINY) else 0.0
+        self._p0 = p
+        self._q0 = q
+        self._r0 = r
+        ep = ps - p
+        eq = qs - q
+        er = rs - r
+        tn_r = self.rp_r * ep + self.ir - self.rd_r * self._dp
+        tn_p = self.rp_p * eq + self.ip - self.rd_p * self._dq
+        tn_y = self.rp_y * er + self.iyaw - self.rd_y * self._dr
+        if not self.feedback.rp_cut:
+            f = ep / I_FACTOR_RATE
+            f = 1.0 - f * f
+            if f > 0.0:
+                v = self.ir + f * self.ri_r * ep * dt
+                m = self.ilim_r
+                self.ir = m if v > m else (-m if v < -m else v)
+            f = eq / I_FACTOR_RATE
+            f = 1.0 - f * f
+            if f > 0.0:
+                v = self.ip + f * self.ri_p * eq * dt
+                m = self.ilim_p
+                self.ip = m if v > m else (-m if v < -m else v)
+        if not self.feedback.yaw_cut:
+            f = er / I_FACTOR_RATE
+            f = 1.0 - f * f
+            if f > 0.0:
+                v = self.iyaw + f * self.ri_y * er * dt
+                m = self.ilim_y
+                self.iyaw = m if v > m else (-m if v < -m else v)
+        w = self.wrench
+        w.tx = tn_r * self.scale_r
+        w.ty = tn_p * self.scale_p
+        w.tz = tn_y * self.scale_y
+
+    def update_attitude(self, est: StateEstimate, ref: Reference, roll: float, pitch: float, thrust: float,
+                        dt: float) -> Wrench:
+        """PX4's attitude P and rate PID on ``roll`` / ``pitch`` (rad FRD) and the reference's heading;
+        the collective is ``thrust`` (N) or, NaN, the vertical cascade on ``ref`` (ALTCTL)."""
+        dt = self._begin_step(est, ref, dt)
+        if dt < 0.0 or (roll + pitch) - (roll + pitch) != 0.0:
+            self.input_fault = True
+            return self.wrench
+        self._pre(est, dt)
+        u1 = self._collective(est, ref, thrust, _cos(roll) * _cos(pitch), dt)
+        self.roll_d, self.pitch_d, self.yaw_d = roll, pitch, ref.yaw
+        m = self.rmax_r
+        ps = self.ka_r * (roll - est.roll)
+        ps = m if ps > m else (-m if ps < -m else ps)
+        m = self.rmax_p
+        qs = self.ka_p * (pitch - est.pitch)
+        qs = m if qs > m else (-m if qs < -m else qs)
+        m = self.rmax_y
+        e = _rem(ref.yaw - est.yaw, TWO_PI)
+        if e == _NEG_PI:
+            e = PI
+        rs = self.ka_y * e + ref.yaw_rate
+        rs = m if rs > m else (-m if rs < -m else rs)
+        self._rate_loop(est, ps, qs, rs, dt)
+        self.wrench.thrust = u1
+        return self.wrench
+
+    def update_rates(self, est: StateEstimate, ref: Reference, p: float, q: float, r: float, thrust: float,
+                     dt: float) -> Wrench:
+        """PX4's rate PID on the body rates ``p, q, r`` (rad/s FRD); the collective as in update_attitude."""
+        dt = self._begin_step(est, ref, dt)
+        if dt < 0.0 or (p + q + r) - (p + q + r) != 0.0:
+            self.input_fault = True
+            return self.wrench
+        self._pre(est, dt)
+        u1 = self._collective(est, ref, thrust, _cos(est.roll) * _cos(est.pitch), dt)
+        self.roll_d, self.pitch_d, self.yaw_d = est.roll, est.pitch, est.yaw
+        self._rate_loop(est, p, q, r, dt)
+        self.wrench.thrust = u1
+        return self.wrench
+
+    def resume(self, est: StateEstimate, thrust: float | None = None) -> None:
+        """The position loops take over again: the vertical integrator starts so that the collective
+        is ``thrust`` (N) at zero error (PX4's takeoff from a manual thrust likewise), the hover
+        thrust and its estimator, the horizontal and rate integrators are kept."""
+        if thrust is not None and thrust - thrust == 0.0 and self.m_nom > 0.0:
+            iz = G - thrust / self.m_nom
+            self.iz = G if iz > G else (-G if iz < -G else iz)
+            self._az_last = self.iz
+        if est is not None and (est.vx + est.vy + est.vz) - (est.vx + est.vy + est.vz) == 0.0:
+            self._vx0, self._vy0, self._vz0 = est.vx, est.vy, est.vz

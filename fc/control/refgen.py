@@ -196,13 +196,22 @@ class ReferenceGenerator(Tunable):
         ky = sy if sy - sy == 0.0 else _SENTINEL
         v1 = sp.vx
         v2 = sp.vy
-        if not (self._xy_settled and kx == self._kx and ky == self._ky
-                and not (v1 == v1 and v1 != 0.0) and not (v2 == v2 and v2 != 0.0)):
+        a1 = sp.ax
+        a2 = sp.ay
+        acc = a1 == a1 or a2 == a2  # an acceleration (offboard): never settled
+        if acc or not (self._xy_settled and kx == self._kx and ky == self._ky
+                       and not (v1 == v1 and v1 != 0.0) and not (v2 == v2 and v2 != 0.0)):
             self._upd_xy(sp, dt, kx, ky)
+            if acc:
+                self._accel_xy(sp, est)
         sz = sp.z
         kz = sz if sz - sz == 0.0 else _SENTINEL
         v1 = sp.vz
-        if not (self._z_settled and kz == self._kz and not (v1 == v1 and v1 != 0.0)):
+        a1 = sp.az
+        if a1 == a1:
+            self._upd_z(sp, dt, kz)
+            self._accel_z(sp, est)
+        elif not (self._z_settled and kz == self._kz and not (v1 == v1 and v1 != 0.0)):
             self._upd_z(sp, dt, kz)
         s1 = sp.yaw
         k1 = s1 if s1 - s1 == 0.0 else _SENTINEL
@@ -338,12 +347,20 @@ class ReferenceGenerator(Tunable):
         vx = self._vx
         # the lead (2/wn) v_ff + (1/wn^2) dv_ff/dt is the filter's inverse on the feed-forward: a
         # smooth streamed trajectory (position, velocity) is tracked exactly, without lag or overshoot
-        ax = kk * (cx + lead * lx - x) - k2 * vx + (lx - lx0) / dt
+        # (a streamed acceleration with position and velocity is that derivative: the trajectory
+        # p, v, a is then an exact solution of the filter)
+        fx = sp.ax
+        if not (fx - fx == 0.0 and px and fvx == sp.vx):
+            fx = (lx - lx0) / dt
+        fy = sp.ay
+        if not (fy - fy == 0.0 and py and fvy == sp.vy):
+            fy = (ly - ly0) / dt
+        ax = kk * (cx + lead * lx - x) - k2 * vx + fx
         vx += ax * dt
         x += vx * dt
         y = self._y
         vy = self._vy
-        ay = kk * (cy + lead * ly - y) - k2 * vy + (ly - ly0) / dt
+        ay = kk * (cy + lead * ly - y) - k2 * vy + fy
         vy += ay * dt
         y += vy * dt
         # settled? (no command, carrot at rest, filter converged): snap and skip from now on
@@ -424,7 +441,10 @@ class ReferenceGenerator(Tunable):
         k = self._k_z
         z = self._z
         vz = self._vz
-        az = k * k * (cz + (2.0 / k) * lz - z) - 2.0 * k * vz + (lz - lz0) / dt
+        fz = sp.az
+        if not (fz - fz == 0.0 and pz and fvz == sp.vz):
+            fz = (lz - lz0) / dt
+        az = k * k * (cz + (2.0 / k) * lz - z) - 2.0 * k * vz + fz
         vz += az * dt
         z += vz * dt
         if (cvz == 0.0 and lz == 0.0 and fvz == 0.0 and (not pz or cz == sz)
@@ -441,6 +461,86 @@ class ReferenceGenerator(Tunable):
         ref.z = z
         ref.vz = vz
         ref.az = az
+
+    # -- accelerations (offboard), after the axis group's update ---------------------------------
+    def _accel_xy(self, sp: Setpoint, est: StateEstimate) -> None:
+        """An axis with an acceleration and neither position nor velocity is acceleration-controlled
+        (PX4's offboard): its reference is the vehicle's own position and velocity (the controller's
+        feedback on it is zero) with the acceleration as ``ref.a``, and its states follow, so that a
+        later position or velocity command starts from the vehicle. With a position or a velocity,
+        the acceleration is a feed-forward: added to ``ref.a`` (with both, it already is the
+        filter's lead derivative, see _upd_xy)."""
+        ref = self.ref
+        w = self.wn_xy
+        a = sp.ax
+        if a - a == 0.0:
+            if sp.x != sp.x and sp.vx != sp.vx:
+                x, v = est.x, est.vx
+                if (x + v) - (x + v) == 0.0:
+                    self._x, self._vx, self._cx, self._cvx, self._lx = x, v, x + 2.0 * v / w, v, 0.0
+                    ref.x = x
+                    ref.vx = v
+                ref.ax = a
+            elif sp.x != sp.x or sp.vx != sp.vx:
+                ref.ax += a
+        a = sp.ay
+        if a - a == 0.0:
+            if sp.y != sp.y and sp.vy != sp.vy:
+                y, v = est.y, est.vy
+                if (y + v) - (y + v) == 0.0:
+                    self._y, self._vy, self._cy, self._cvy, self._ly = y, v, y + 2.0 * v / w, v, 0.0
+                    ref.y = y
+                    ref.vy = v
+                ref.ay = a
+            elif sp.y != sp.y or sp.vy != sp.vy:
+                ref.ay += a
+        self._xy_settled = False
+
+    def _accel_z(self, sp: Setpoint, est: StateEstimate) -> None:
+        """The vertical axis as :meth:`_accel_xy` (NED: a negative az accelerates upward)."""
+        ref = self.ref
+        a = sp.az
+        if sp.z != sp.z and sp.vz != sp.vz:
+            z, v = est.z, est.vz
+            if (z + v) - (z + v) == 0.0:
+                self._z, self._vz, self._cz, self._cvz, self._lz = z, v, z + 2.0 * v / self.wn_z, v, 0.0
+                ref.z = z
+                ref.vz = v
+            ref.az = a
+        elif sp.z != sp.z or sp.vz != sp.vz:
+            ref.az += a
+        self._z_settled = False
+
+    def follow(self, est: StateEstimate, xy: bool = True, z: bool = False, yaw: bool = False) -> None:
+        """Put these axis groups of the reference on the vehicle's state (position, velocity,
+        heading, yaw rate; zero acceleration), as :meth:`reset` does for all: while a user owns the
+        attitude (and perhaps the collective) the reference waits at the vehicle, so that the
+        position loops take over without a step. A non-finite estimate is not copied."""
+        ref = self.ref
+        if xy:
+            x, y, vx, vy = est.x, est.y, est.vx, est.vy
+            if (x + y + vx + vy) - (x + y + vx + vy) == 0.0:
+                w = self.wn_xy
+                self._x, self._vx, self._cx, self._cvx, self._lx = x, vx, x + 2.0 * vx / w, vx, 0.0
+                self._y, self._vy, self._cy, self._cvy, self._ly = y, vy, y + 2.0 * vy / w, vy, 0.0
+                ref.x, ref.y, ref.vx, ref.vy = x, y, vx, vy
+                ref.ax = ref.ay = 0.0
+                self._xy_settled = False
+        if z:
+            zz, vz = est.z, est.vz
+            if (zz + vz) - (zz + vz) == 0.0:
+                self._z, self._vz, self._cz, self._cvz, self._lz = zz, vz, zz + 2.0 * vz / self.wn_z, vz, 0.0
+                ref.z, ref.vz, ref.az = zz, vz, 0.0
+                self._z_settled = False
+        if yaw:
+            psi, r = est.yaw, est.r
+            if (psi + r) - (psi + r) == 0.0:
+                psi = _rem(psi, TWO_PI)
+                if psi == _NEG_PI:
+                    psi = PI
+                self._psi, self._r, self._cpsi, self._cr, self._lr = psi, r, psi + 2.0 * r / self.wn_yaw, r, 0.0
+                ref.yaw, ref.yaw_rate, ref.yaw_acc = psi, r, 0.0
+                self._yaw_settled = False
 
     def _upd_yaw(self, sp: Setpoint, dt: float, kyaw: float) -> None:
         # wrapped errors; carrot and filter states unwrapped (re-based together when large)

@@ -140,6 +140,7 @@ class GcsServer:
             "FILE_TRANSFER_PROTOCOL": sv.on_ftp,
             "REQUEST_DATA_STREAM": sv.on_request_data_stream,
             "SETUP_SIGNING": sv.on_setup_signing,
+            **sv.handlers(),  # setpoints and sticks (services.py)
         }
         commander.changed = True  # PX4 starts with a heartbeat; so do we, at the first tick
 

@@ -1,5 +1,5 @@
 """The small services of the link: ground-station heartbeats (data-link loss), SET_MODE (old QGC),
-offboard setpoints, TIMESYNC, SETUP_SIGNING, and the FTP stub (answers at once, so MAVProxy's
+offboard setpoints (local, global, attitude and body-rate targets), MANUAL_CONTROL, TIMESYNC, SETUP_SIGNING, and the FTP stub (answers at once, so MAVProxy's
 parameter download falls back to PARAM_REQUEST_LIST without waiting for FTP time-outs)."""
 from __future__ import annotations
 
@@ -39,9 +39,40 @@ class Services:
         self.s.commander.set_mode(main, sub, self.s.now_us)
         self.s.flush()
 
+    # -- setpoints and sticks (the commander validates, resolves and refuses with a STATUSTEXT) ---
     def on_set_position_target(self, link, peer, msg) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (84): position, velocity, acceleration, yaw, yaw rate."""
         self.s.commander.offboard_setpoint(self.s.now_us, msg.coordinate_frame, msg.type_mask, msg.x, msg.y, msg.z,
-                                           msg.vx, msg.vy, msg.vz, msg.yaw, msg.yaw_rate)
+                                           msg.vx, msg.vy, msg.vz, msg.yaw, msg.yaw_rate, msg.afx, msg.afy, msg.afz)
+
+    def on_set_position_target_global(self, link, peer, msg) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT (86): lat / lon degE7, alt m (frame AMSL or relative)."""
+        self.s.commander.offboard_global(self.s.now_us, msg.coordinate_frame, msg.type_mask, msg.lat_int,
+                                         msg.lon_int, msg.alt, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz,
+                                         msg.yaw, msg.yaw_rate)
+
+    def on_set_attitude_target(self, link, peer, msg) -> None:
+        """SET_ATTITUDE_TARGET (82): quaternion or body rates, normalised thrust (or thrust_body)."""
+        # thrust_body is a MAVLink 2 extension: pymavlink fills it with zeros from a MAVLink 1 frame
+        self.s.commander.attitude_target(self.s.now_us, msg.type_mask, tuple(msg.q), msg.body_roll_rate,
+                                         msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust,
+                                         tuple(msg.thrust_body or (0.0, 0.0, 0.0)))
+
+    def on_manual_control(self, link, peer, msg) -> None:
+        """MANUAL_CONTROL (69): x, y, z, r sticks (its target field is ``target``, 0 for everyone)."""
+        if msg.target not in (0, self.s.sysid):
+            return
+        self.s.commander.manual_control(self.s.now_us, int(msg.x), int(msg.y), int(msg.z), int(msg.r),
+                                        int(msg.buttons), (peer.sysid, peer.compid))
+
+    def handlers(self) -> dict:
+        """The setpoint and stick messages this module handles (message type -> handler)."""
+        return {
+            "SET_POSITION_TARGET_LOCAL_NED": self.on_set_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self.on_set_position_target_global,
+            "SET_ATTITUDE_TARGET": self.on_set_attitude_target,
+            "MANUAL_CONTROL": self.on_manual_control,
+        }
 
     def on_timesync(self, link, peer, msg) -> None:
         if msg.tc1 == 0:
