@@ -229,9 +229,9 @@ def test_refusals_are_denied_with_statustext(bench):
     ack = bench.command(ML.MAV_CMD_DO_SET_MODE, 1, 6, 0)  # OFFBOARD without setpoints
     assert ack.result == ML.MAV_RESULT_DENIED
     assert "setpoint" in bench.wait("STATUSTEXT", sim_s=0.2).text
-    ack = bench.command(ML.MAV_CMD_DO_SET_MODE, 1, 3, 0)  # POSCTL
+    ack = bench.command(ML.MAV_CMD_DO_SET_MODE, 1, 5, 0)  # ACRO (POSCTL and ALTCTL are modes since issue 12)
     assert ack.result == ML.MAV_RESULT_DENIED
-    assert "POSCTL not supported" in bench.wait("STATUSTEXT", sim_s=0.2).text
+    assert "ACRO not supported" in bench.wait("STATUSTEXT", sim_s=0.2).text
     ack = bench.command(ML.MAV_CMD_MISSION_START, 0, 0)
     assert ack.result == ML.MAV_RESULT_DENIED
 
@@ -580,7 +580,7 @@ def test_mavtool_exit_codes(standin, tmp_path):
     assert rc == 0 and out.strip() == "MPC_LAND_SPEED 0.5"
     rc, out, err = mavtool("--url", url, "param", "list")
     assert rc == 0 and "MIS_TAKEOFF_ALT" in out and len(out.splitlines()) >= 15
-    rc, out, err = mavtool("--url", url, "mode", "POSCTL")
+    rc, out, err = mavtool("--url", url, "mode", "OFFBOARD")  # refused: no setpoints
     assert rc == 1
     rc, out, err = mavtool("--url", url, "watch", "--count", "2", "--interval", "0.2")
     assert rc == 0 and len(out.splitlines()) == 2 and "HOLD" in out and "MASS_EST" in out

@@ -490,3 +490,26 @@ def test_manual_control_refusals_and_com_rc_in_mode(rig):
         assert any("COM_RC_IN_MODE" in t for t in rig.texts())
     c.set_mode_name("POSCTL")
     assert "COM_RC_IN_MODE 4" in c.arm(rig.t)[1]
+
+
+def test_set_attitude_target_thrust_body_extension_is_read():
+    """pymavlink 2.4.50's common dialect lacks SET_ATTITUDE_TARGET.thrust_body (a MAVLink 2
+    extension): the link reads it from the frame, and a frame without it gives zeros."""
+    import struct
+
+    from pymavlink.dialects.v20 import common as ML
+    from pymavlink.generator.mavcrc import x25crc
+
+    from fc.links.gcs.services import _thrust_body
+    mav = ML.MAVLink(None, srcSystem=245, srcComponent=190)
+    m = mav.set_attitude_target_encode(0, 1, 1, 7 | 32, [1, 0, 0, 0], 0, 0, 0, 0.5)
+    b = bytearray(m.pack(mav))
+    assert _thrust_body(mav.decode(bytearray(b))) == (0.0, 0.0, 0.0)
+    payload = bytes(b[10:-2])
+    full = payload + bytes(39 - len(payload)) + struct.pack("<3f", 0.0, 0.0, -0.45)
+    hdr = bytearray(b[:10])
+    hdr[1] = len(full)
+    crc = x25crc(bytes(hdr[1:]) + full)
+    crc.accumulate(bytes([ML.MAVLink_set_attitude_target_message.crc_extra]))
+    m3 = mav.decode(bytearray(bytes(hdr) + full + struct.pack("<H", crc.crc)))
+    assert m3.thrust == 0.5 and _thrust_body(m3) == pytest.approx((0.0, 0.0, -0.45))

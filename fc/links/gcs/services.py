@@ -3,6 +3,7 @@ offboard setpoints (local, global, attitude and body-rate targets), MANUAL_CONTR
 parameter download falls back to PARAM_REQUEST_LIST without waiting for FTP time-outs)."""
 from __future__ import annotations
 
+import struct
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as ML
@@ -22,6 +23,24 @@ FTP_OP_READ_FILE = 5
 FTP_OP_ACK, FTP_OP_NAK = 128, 129
 FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_FILE_OPS = (FTP_OP_LIST_DIRECTORY, FTP_OP_OPEN_FILE_RO, 6, 10)  # 6 CreateFile, 10 RemoveDirectory
+
+
+SET_ATTITUDE_TARGET_BASE_LEN = 39  # bytes before the MAVLink 2 extension thrust_body (float[3])
+
+
+def _thrust_body(msg) -> tuple[float, float, float]:
+    """SET_ATTITUDE_TARGET.thrust_body, a MAVLink 2 extension that pymavlink 2.4.50's common dialect
+    does not declare: read from the raw payload (MAVLink 2 trims trailing zero bytes: padded back).
+    Zeros when absent (a MAVLink 1 frame, or an older sender)."""
+    buf = bytes(msg.get_msgbuf() or b"")
+    if len(buf) < 12 or buf[0] != 0xFD:  # MAVLink 1 has no extensions
+        return (0.0, 0.0, 0.0)
+    p = buf[10:10 + buf[1]]  # MAVLink 2: 10 header bytes, then the (trimmed) payload of length buf[1]
+    base = SET_ATTITUDE_TARGET_BASE_LEN
+    if len(p) <= base:
+        return (0.0, 0.0, 0.0)
+    ext = (p[base:base + 12] + bytes(12))[:12]
+    return struct.unpack("<3f", ext)
 
 
 class Services:
@@ -53,10 +72,8 @@ class Services:
 
     def on_set_attitude_target(self, link, peer, msg) -> None:
         """SET_ATTITUDE_TARGET (82): quaternion or body rates, normalised thrust (or thrust_body)."""
-        # thrust_body is a MAVLink 2 extension: pymavlink fills it with zeros from a MAVLink 1 frame
         self.s.commander.attitude_target(self.s.now_us, msg.type_mask, tuple(msg.q), msg.body_roll_rate,
-                                         msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust,
-                                         tuple(msg.thrust_body or (0.0, 0.0, 0.0)))
+                                         msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust, _thrust_body(msg))
 
     def on_manual_control(self, link, peer, msg) -> None:
         """MANUAL_CONTROL (69): x, y, z, r sticks (its target field is ``target``, 0 for everyone)."""
