@@ -513,3 +513,21 @@ def test_set_attitude_target_thrust_body_extension_is_read():
     crc.accumulate(bytes([ML.MAVLink_set_attitude_target_message.crc_extra]))
     m3 = mav.decode(bytearray(bytes(hdr) + full + struct.pack("<H", crc.crc)))
     assert m3.thrust == 0.5 and _thrust_body(m3) == pytest.approx((0.0, 0.0, -0.45))
+
+
+def test_altctl_sticks_give_tilt_and_climb_rate(rig):
+    c = rig.c
+    c.set_mode_name("ALTCTL")
+    _sticks(rig)
+    c.arm(rig.t)
+    _sticks(rig, z=1000, seconds=0.6)  # take off
+    assert c.in_air
+    _sticks(rig, x=1000, y=0, z=500, seconds=0.2)  # full forward, throttle centred
+    sp = rig.sp
+    tmax = math.radians(c.store.get("MPC_MAN_TILT_MAX"))
+    assert sp.att_mode == ATT_ANGLE and math.isnan(sp.thrust)  # the altitude law keeps the collective
+    assert sp.pitch == pytest.approx(-tmax) and sp.roll == pytest.approx(0.0) and sp.vz == 0.0
+    _sticks(rig, x=0, y=-1000, z=0, seconds=0.2)  # full left, throttle down
+    assert sp.roll == pytest.approx(-tmax) and sp.vz == pytest.approx(c.store.get("MPC_Z_VEL_MAX_DN"))
+    _sticks(rig, seconds=0.2)
+    assert (sp.roll, sp.pitch, sp.vz) == (0.0, 0.0, 0.0) and math.isnan(sp.z)
