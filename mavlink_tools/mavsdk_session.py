@@ -15,7 +15,8 @@ Connects as a ground station, takes off (action), then
 4. ``action.return_to_launch``: RTL until landed and disarmed.
 
 Prints ``ok STEP`` / ``FAIL STEP: why`` and ``PHASE name t0 t1`` lines (simulated seconds from the
-vehicle's ATTITUDE.time_boot_ms, the clock of the simulator's truth log), then ``SUMMARY {json}``;
+vehicle's ATTITUDE.time_boot_ms, the clock of the simulator's truth log; every phase lasts that long
+in simulated time, whatever the simulator's pace), then ``SUMMARY {json}``;
 exit 0 only if every step passed. The flight is judged by the caller against the simulator's
 ground truth (tests/test_mavsdk_session.py). MAVSDK can block inside C calls: run this under a hard
 process timeout.
@@ -68,6 +69,18 @@ async def main_async(a) -> int:
             state["failed"] = True
             say(f"FAIL {name}: {type(exc).__name__}: {exc}")
             return False
+
+    async def sim_sleep(seconds: float, tick=None) -> None:
+        """Wait ``seconds`` of the vehicle's simulated time (whatever pace the simulator keeps),
+        calling ``tick()`` (a coroutine function) every 50 ms of wall time."""
+        t_end = state["t"] + seconds
+        wall_end = time.monotonic() + 10.0 * seconds + 5.0
+        while state["t"] < t_end:
+            if time.monotonic() > wall_end:
+                raise StepFailed("the vehicle's clock stopped")
+            if tick is not None:
+                await tick()
+            await asyncio.sleep(0.05)
 
     def phase(name: str, t0: float) -> None:
         t1 = state["t"]
@@ -127,16 +140,16 @@ async def main_async(a) -> int:
             await offboard.start()
             await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 3, "OFFBOARD")
             t0 = state["t"]
-            end = time.monotonic() + a.attitude_s / a.speed
-            while time.monotonic() < end:  # MAVSDK streams the last setpoint; refreshed here at 20 Hz
+
+            async def pitched():  # MAVSDK streams the last setpoint itself; refreshed here at 20 Hz
                 await offboard.set_attitude(Attitude(0.0, -a.pitch_deg, yaw, th))
-                await asyncio.sleep(0.05)
+            await sim_sleep(a.attitude_s, pitched)
             phase("attitude", t0)
             t0 = state["t"]
-            end = time.monotonic() + 1.0 / a.speed
-            while time.monotonic() < end:
+
+            async def level():
                 await offboard.set_attitude(Attitude(0.0, 0.0, yaw, a.hover_thrust))
-                await asyncio.sleep(0.05)
+            await sim_sleep(1.0, level)
             phase("level", t0)
             return f"pitch {-a.pitch_deg:g} deg at thrust {th:.3f}"
         if not await step("offboard attitude", att()):
@@ -144,15 +157,15 @@ async def main_async(a) -> int:
 
         async def body_velocity():
             t0 = state["t"]
-            end = time.monotonic() + a.velocity_s / a.speed
-            while time.monotonic() < end:
+
+            async def moving():
                 await offboard.set_velocity_body(VelocityBodyYawspeed(a.body_speed, a.body_speed, 0.0, 0.0))
-                await asyncio.sleep(0.05)
+            await sim_sleep(a.velocity_s, moving)
             phase("body_velocity", t0)
-            end = time.monotonic() + 1.5 / a.speed
-            while time.monotonic() < end:
+
+            async def stopped():
                 await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
-                await asyncio.sleep(0.05)
+            await sim_sleep(1.5, stopped)
             await offboard.stop()
             await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 3, "HOLD after offboard")
             return f"forward and right {a.body_speed:g} m/s"
@@ -171,14 +184,14 @@ async def main_async(a) -> int:
             await asyncio.sleep(0.3)
             await manual.start_position_control()
             await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.POSCTL, 3, "POSCTL")
-            await asyncio.sleep(0.5 / a.speed)
+            await sim_sleep(0.5)
             t0 = state["t"]
             sticks["x"] = a.stick
-            await asyncio.sleep(a.stick_s / a.speed)
+            await sim_sleep(a.stick_s)
             phase("stick_forward", t0)
             t0 = state["t"]
             sticks["x"] = 0.0
-            await asyncio.sleep(a.hold_s / a.speed)
+            await sim_sleep(a.hold_s)
             phase("centred", t0)
             return f"x {a.stick:g} for {a.stick_s:g} s, then centred {a.hold_s:g} s"
         if not await step("position control (manual sticks)", position_control()):
@@ -214,7 +227,6 @@ def main(argv=None) -> int:
     ap.add_argument("--stick", type=float, default=0.8)
     ap.add_argument("--stick-s", type=float, default=2.5)
     ap.add_argument("--hold-s", type=float, default=4.0)
-    ap.add_argument("--speed", type=float, default=1.0, help="the simulator's --speed (phase lengths are simulated time)")
     ap.add_argument("--connect-timeout", type=float, default=20.0)
     ap.add_argument("--health-timeout", type=float, default=30.0)
     a = ap.parse_args(argv)

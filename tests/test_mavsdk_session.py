@@ -59,8 +59,7 @@ class Truth:
 def test_mavsdk_session_attitude_velocity_manual_rtl(sitl):
     port = free_port()
     s = sitl(speed=SPEED, duration=300.0, fc_args=("--gcs", f"udp:127.0.0.1:{port}"))
-    r, lines = _run(["mavlink_tools.mavsdk_session", "--url", f"udpin://127.0.0.1:{port}", "--speed", str(SPEED)],
-                    200, s)
+    r, lines = _run(["mavlink_tools.mavsdk_session", "--url", f"udpin://127.0.0.1:{port}"], 200, s)
     assert r.returncode == 0, "\n".join(lines) + r.stderr[-3000:] + s.describe()
     ph = json.loads(next(ln for ln in lines if ln.startswith("SUMMARY "))[8:])["phases"]
     s.sim.stop()
