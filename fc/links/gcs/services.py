@@ -1,8 +1,9 @@
 """The small services of the link: ground-station heartbeats (data-link loss), SET_MODE (old QGC),
-offboard setpoints, TIMESYNC, SETUP_SIGNING, and the FTP stub (answers at once, so MAVProxy's
+offboard setpoints (local, global, attitude and body-rate targets), MANUAL_CONTROL, TIMESYNC, SETUP_SIGNING, and the FTP stub (answers at once, so MAVProxy's
 parameter download falls back to PARAM_REQUEST_LIST without waiting for FTP time-outs)."""
 from __future__ import annotations
 
+import struct
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as ML
@@ -24,6 +25,24 @@ FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_FILE_OPS = (FTP_OP_LIST_DIRECTORY, FTP_OP_OPEN_FILE_RO, 6, 10)  # 6 CreateFile, 10 RemoveDirectory
 
 
+SET_ATTITUDE_TARGET_BASE_LEN = 39  # bytes before the MAVLink 2 extension thrust_body (float[3])
+
+
+def _thrust_body(msg) -> tuple[float, float, float]:
+    """SET_ATTITUDE_TARGET.thrust_body, a MAVLink 2 extension that pymavlink 2.4.50's common dialect
+    does not declare: read from the raw payload (MAVLink 2 trims trailing zero bytes: padded back).
+    Zeros when absent (a MAVLink 1 frame, or an older sender)."""
+    buf = bytes(msg.get_msgbuf() or b"")
+    if len(buf) < 12 or buf[0] != 0xFD:  # MAVLink 1 has no extensions
+        return (0.0, 0.0, 0.0)
+    p = buf[10:10 + buf[1]]  # MAVLink 2: 10 header bytes, then the (trimmed) payload of length buf[1]
+    base = SET_ATTITUDE_TARGET_BASE_LEN
+    if len(p) <= base:
+        return (0.0, 0.0, 0.0)
+    ext = (p[base:base + 12] + bytes(12))[:12]
+    return struct.unpack("<3f", ext)
+
+
 class Services:
     def __init__(self, server: GcsServer):
         self.s = server
@@ -39,9 +58,38 @@ class Services:
         self.s.commander.set_mode(main, sub, self.s.now_us)
         self.s.flush()
 
+    # -- setpoints and sticks (the commander validates, resolves and refuses with a STATUSTEXT) ---
     def on_set_position_target(self, link, peer, msg) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (84): position, velocity, acceleration, yaw, yaw rate."""
         self.s.commander.offboard_setpoint(self.s.now_us, msg.coordinate_frame, msg.type_mask, msg.x, msg.y, msg.z,
-                                           msg.vx, msg.vy, msg.vz, msg.yaw, msg.yaw_rate)
+                                           msg.vx, msg.vy, msg.vz, msg.yaw, msg.yaw_rate, msg.afx, msg.afy, msg.afz)
+
+    def on_set_position_target_global(self, link, peer, msg) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT (86): lat / lon degE7, alt m (frame AMSL or relative)."""
+        self.s.commander.offboard_global(self.s.now_us, msg.coordinate_frame, msg.type_mask, msg.lat_int,
+                                         msg.lon_int, msg.alt, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz,
+                                         msg.yaw, msg.yaw_rate)
+
+    def on_set_attitude_target(self, link, peer, msg) -> None:
+        """SET_ATTITUDE_TARGET (82): quaternion or body rates, normalised thrust (or thrust_body)."""
+        self.s.commander.attitude_target(self.s.now_us, msg.type_mask, tuple(msg.q), msg.body_roll_rate,
+                                         msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust, _thrust_body(msg))
+
+    def on_manual_control(self, link, peer, msg) -> None:
+        """MANUAL_CONTROL (69): x, y, z, r sticks (its target field is ``target``, 0 for everyone)."""
+        if msg.target not in (0, self.s.sysid):
+            return
+        self.s.commander.manual_control(self.s.now_us, int(msg.x), int(msg.y), int(msg.z), int(msg.r),
+                                        int(msg.buttons), (peer.sysid, peer.compid))
+
+    def handlers(self) -> dict:
+        """The setpoint and stick messages this module handles (message type -> handler)."""
+        return {
+            "SET_POSITION_TARGET_LOCAL_NED": self.on_set_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self.on_set_position_target_global,
+            "SET_ATTITUDE_TARGET": self.on_set_attitude_target,
+            "MANUAL_CONTROL": self.on_manual_control,
+        }
 
     def on_timesync(self, link, peer, msg) -> None:
         if msg.tc1 == 0:
