@@ -188,7 +188,7 @@ class Hostile:
                                       r.choice((0.0, 21196.0, NAN)), 0, 0, 0, 0, 0)
         elif k == 1:
             m = e.command_long_encode(1, 1, ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, NAN, NAN, NAN,
-                                      r.choice((INF, -INF, 1e30, -1e30, 1e9, -5.0)))
+                                      r.choice((INF, -INF, 1e30, -1e30, 1e9, 1.0e4)))  # p7 AMSL: 10 km is beyond GF_MAX_VER_DIST (a low p7 is raised to home + MIS_TAKEOFF_ALT and accepted, as PX4)
         elif k == 2:
             m = e.command_long_encode(1, 1, ML.MAV_CMD_NAV_LAND, 0, 0, 0, 0, NAN, inf, NAN, NAN)
         elif k == 3:

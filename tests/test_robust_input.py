@@ -97,6 +97,20 @@ def test_flood_is_rate_limited_and_the_loop_bounded(bench):
     assert st is not None
 
 
+def test_param_list_from_the_same_address_after_the_last_one_is_served(bench):
+    """A new client on the same address (back-to-back `mavtool param list` runs listen on the same
+    port) asking after the previous list ended, and after LIST_HOLDOFF_S, gets the whole list."""
+    import time
+
+    from fc.links.gcs.params import LIST_HOLDOFF_S
+
+    for _ in range(2):
+        bench.mav.param_request_list_send(1, 1)
+        msgs = bench.run(1.0)
+        assert sum(1 for m in msgs if m.get_type() == "PARAM_VALUE") == len(bench.h.store)
+        time.sleep(LIST_HOLDOFF_S + 0.05)
+
+
 def test_param_list_requests_are_not_an_amplifier(bench):
     for _ in range(20):
         bench.mav.param_request_list_send(1, 1)

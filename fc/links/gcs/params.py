@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as ML
@@ -30,6 +31,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .server import GcsServer
 
 PARAM_LIST_BURST = 25  # PARAM_VALUEs of a list transfer sent per pump (a tick or a poll)
+LIST_HOLDOFF_S = 0.3  # s (wall): a PARAM_REQUEST_LIST this soon after the list ended is a repeat
+# (a new mavtool run on the same address starts half a second later at the earliest; it retries)
 WIRE_TYPE = {"FLOAT": ML.MAV_PARAM_TYPE_REAL32, "INT32": ML.MAV_PARAM_TYPE_INT32}
 TYPE_NAME = {ML.MAV_PARAM_TYPE_REAL32: "REAL32", ML.MAV_PARAM_TYPE_INT32: "INT32"}
 _F32, _I32 = struct.Struct("<f"), struct.Struct("<i")
@@ -59,6 +62,7 @@ class ParamProtocol:
         self._from_link: str | None = None  # the name a PARAM_SET is changing right now
         self.pending: list[str] = []  # changed elsewhere: broadcast at the next flush
         self._lists: dict[tuple, list] = {}  # (link index, peer address) -> [link, next index]
+        self._done_wall: dict[tuple, float] = {}  # (link index, peer address) -> wall time the last list ended
         self.store.subscribe(self._on_changed)
 
     def _on_changed(self, name: str, value: float) -> None:
@@ -111,15 +115,18 @@ class ParamProtocol:
                 self.s.send(link, self.value_msg(link, store.name_at(k)), key[1])
             if end >= n:
                 del self._lists[key]
+                self._done_wall[key] = time.monotonic()
             else:
                 st[1] = end
     # -- handlers -------------------------------------------------------------------------------
     def on_request_list(self, link, peer, msg) -> None:
-        """Start a list transfer to this peer; while one is in flight to it, a repeat is ignored
-        (counted as flood: ~170 replies each would make requests an amplifier). A new request after
-        the transfer ended (a new client on the same address, a retry) is served."""
+        """Start a list transfer to this peer; while one is in flight to it, or within
+        LIST_HOLDOFF_S (wall) after it ended, a repeat is ignored (counted as flood: ~200 replies
+        each would make requests an amplifier; a burst of requests read over several polls of a
+        loaded loop is one request). A request after that (a new client on the same address, a
+        retry) is served."""
         key = (link.index, peer.addr)
-        if key in self._lists:
+        if key in self._lists or time.monotonic() - self._done_wall.get(key, -1e9) < LIST_HOLDOFF_S:
             self.s.rx_error("flood", peer.addr, "PARAM_REQUEST_LIST while one is being answered")
             return
         self._lists[key] = [link, 0]
