@@ -742,6 +742,36 @@ class Commander:
             self.fs.dll_land_at_us = None  # NAV_DLL_ACT 1: the link is back, keep holding
             self.event(SEV_INFO, "Data link regained")
 
+    def estimator_reset(self, reason: str, clock_restart: bool = False) -> None:
+        """The estimator was reset under the commander (fc.stack.FlightStack: a new simulation, or
+        the fc started on a vehicle that was not at rest): disarm (``reason``), forget home and
+        the local frame (they came from the old estimate), clear the failsafe timers. With
+        ``clock_restart`` the simulated clock went back: every stamp in simulated time is
+        forgotten (the offboard setpoint's, the commander period's, the rate limits'). Parameters,
+        the mission (back to its first item) and the ground stations' state are kept."""
+        if self.armed:
+            self._do_disarm(reason)
+        self.in_air = False
+        self._flew = False
+        self.runner.stop()
+        self.runner.finished = False
+        self.fs.reset()
+        self.home = None
+        self.home_version += 1
+        self._frame = None
+        self.critical = False
+        self.nav.idle(self.est)
+        if clock_restart:
+            self._last_us = None
+            self.now_us = 0
+            self._ground_since_us = 0
+            self._last_gcs_hb_us = None
+            self._said.clear()
+            self.nav.offboard.time_us = -1
+            if len(self.mission):
+                self.mission.set_current(0)
+        self.changed = True
+
     # --- helpers --------------------------------------------------------------------------------
     def _offboard_fresh(self, now_us: int) -> bool:
         t = self.nav.offboard.time_us

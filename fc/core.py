@@ -122,6 +122,26 @@ class FlightCore:
         """A new simulation (time went back): the next sample is fused as the first one."""
         self._last_us = -1
 
+    def reset_estimator(self, clock_restart: bool = False) -> None:
+        """Back to the unaligned estimator (re-align, new baro zero, new GPS origin), sensor
+        health forgotten, the controller back to its initial guesses (the next step is disarmed,
+        and a disarmed step resets the reference and the controller, mass included). With
+        ``clock_restart`` the simulated clock went back as well (a new simulation)."""
+        self.estimator.reset()
+        self.est = self.estimator.state
+        seen = self._seen_us
+        for k in seen:
+            seen[k] = -1
+        self.gps = None
+        self._blind = False
+        self._blind_demand = 0.0
+        ctrl = self.chain.ctrl
+        self.chain.refgen.reset(self.est)
+        ctrl.reset(self.est, keep_mass=False)
+        if clock_restart:
+            self._last_us = -1
+            self.dt = 0.002
+
     def estimator_status(self) -> EstimatorStatus:
         """Sensor health and the estimator's own status, refreshed now (one reused object).
 

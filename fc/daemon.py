@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 from fc.links import hil
 from fc.messages import ActuatorCommand, GpsSample, SensorSample
+from fc.modes import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING
 
 _SENSOR = hil.MSG_HIL_SENSOR
 _GPS = hil.MSG_HIL_GPS
@@ -56,6 +57,11 @@ SPIN_S = 0.0003  # realtime: busy-wait this tail before each deadline (poll wake
 HOUSEKEEPING_S = 0.5  # lockstep: link service / heartbeat / messages at least this often (wall time)
 SWEEP_S = 0.002  # lockstep: ground-station sockets polled at least this often (wall time) while stepping
 GCS_TICK_US = 4000  # streams, heartbeats and STATUSTEXT go out at most 4 ms of simulated time late (250 Hz)
+NEW_SIM_BACK_US = 1_000_000  # SPEC: a HIL_SENSOR more than 1 s older than the last one is a new simulation ...
+NEW_SIM_SILENCE_S = 2.0  # ... or one after this much silence (wall) from a simulator that sent a new HEARTBEAT
+SIM_LOST_S = 1.0  # wall: no HIL_SENSOR this long -> the GCS link runs on the wall clock, CRITICAL
+LOST_TICK_S = 0.02  # wall: GCS ticks while the simulator is lost (50 Hz)
+HIL_SUMMARY_S = 10.0  # wall: a STATUSTEXT summing up the HIL link's resends / duplicates / late samples
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
@@ -75,6 +81,7 @@ class DaemonConfig:
     sim_silent_s: float = 3.0
     quiet: bool = False
     log_ab_s: float = 0.0  # benchmark: > 0 turns the flight log on and off every log_ab_s of wall time
+    sample_every_s: float = 0.0  # > 0: every this many s of simulated time, record RSS, descriptors, latency p99
 
 
 class Ring:
@@ -106,6 +113,23 @@ class Ring:
                 "max": round(v[-1] / 1000.0, 1), "mean": round(sum(v) / len(v) / 1000.0, 1)}
 
 
+def rss_kb() -> int | None:
+    """Resident set size of this process, kB (Linux /proc; None elsewhere)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def open_fds() -> int | None:
+    """Open file descriptors of this process (Linux /proc; None elsewhere)."""
+    try:
+        return len(os.listdir("/proc/self/fd")) - 1  # (the listing's own descriptor)
+    except OSError:
+        return None
+
+
 class Daemon:
     """The fc process. Build with a vehicle model, a parameter store and a config; ``run()``."""
 
@@ -135,7 +159,7 @@ class Daemon:
         try:
             self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core,
                                  on_text=self._log_text if self.logger is not None else None,
-                                 comm_errors=self._hil_errors)
+                                 comm_errors=self._hil_errors, inject_failure=self.stack.inject_failure)
             self.link = hil.open_fc_link(cfg.sim)
         except BaseException:
             self._close_io()
@@ -169,6 +193,19 @@ class Daemon:
         self._warned_stale = False
         self._hil_told: set = set()
         self._gcs_due = 0  # simulated time of the next gcs.tick
+        # faults of the link and of the simulator (docs/SITL.md, "HIL link faults")
+        self.resends = 0  # replies sent again (a repeated sample)
+        self.new_simulations = 0
+        self.sim_lost_count = 0  # times the simulator went silent for SIM_LOST_S
+        self._hb_after_silence = False  # the simulator sent a HEARTBEAT after NEW_SIM_SILENCE_S of silence
+        self._sim_lost = False  # no HIL_SENSOR for SIM_LOST_S: the GCS link runs on the wall clock
+        self._wall_ref = (0, 0.0)  # (simulated us, monotonic s): the wall clock's origin while lost
+        self._next_lost_tick = 0.0
+        self._summary_at = 0.0
+        self._summary_base = (0, 0, 0)  # (duplicates, stale, new simulations) at the last summary
+        self._t_start_wall = 0.0
+        self.series: list[dict] = []  # --sample-interval: RSS, descriptors, latency p99 over simulated time
+        self._next_series_us = 0
         # --log-ab (benchmark): logging alternates on / off in windows of wall time; per state the
         # steps and the wall time are summed, so the drift of a shared VM cancels out
         self._log_on = True
@@ -283,21 +320,35 @@ class Daemon:
 
     def _on_sensor(self, t_rx: int, m) -> None:
         t = m.time_usec
-        if t <= self.last_t:
-            if t == self.last_t and self.lockstep and self._last_reply:
-                self.link.send_bytes(self._last_reply)  # the simulator resent: same answer, no new step
-                self.duplicates += 1
+        last = self.last_t
+        if t <= last or self._hb_after_silence:
+            if not self._is_new_simulation(t):
+                if t == last:
+                    self._last_sensor_wall = _monotonic()  # the simulator is there: it resent
+                    self.duplicates += 1
+                    if self.lockstep and self._last_reply:
+                        self.link.send_bytes(self._last_reply)  # the same answer, no new step
+                        self.resends += 1
+                    if self._sim_lost:
+                        self._sim_back(t)
+                    return
+                if t < last:
+                    self.stale += 1  # a late (delayed or duplicated) datagram: ignored
+                    if not self._warned_stale:
+                        self._warned_stale = True
+                        self.warn(f"HIL_SENSOR time_usec {t} is older than the last one ({last}); ignored "
+                                  f"(a late datagram; a new simulation starts {NEW_SIM_BACK_US * 1e-6:g} s back, "
+                                  f"or after {NEW_SIM_SILENCE_S:g} s of silence and a new HEARTBEAT)")
+                    return
+                self._hb_after_silence = False  # the same simulation goes on after a pause
             else:
-                self.stale += 1
-                if not self._warned_stale:
-                    self._warned_stale = True
-                    self.warn(f"HIL_SENSOR time_usec {t} is older than the last one ({self.last_t}); "
-                              "ignored (time only increases; restart the fc with a new simulation)")
-            return
+                self._new_simulation(t)
         if self.last_t < 0:
             self.say(f"simulator connected: first HIL_SENSOR at time_usec {t} "
                      f"({'lockstep' if self.lockstep else f'real time, {self.cfg.rate_hz:g} Hz timer'})")
         self._last_sensor_wall = _monotonic()
+        if self._sim_lost:
+            self._sim_back(t)
         _msg_to_sensor(m, self._sample)
         if self.lockstep:
             self._step(self._sample, t_rx)
@@ -305,6 +356,94 @@ class Daemon:
             self.last_t = t
             self._new_sample = True
             self._sample_rx_ns = t_rx
+
+    # -- faults of the simulator (SPEC "HIL link faults") -------------------------------------------
+    def _is_new_simulation(self, t: int) -> bool:
+        """SPEC: a sample more than 1 s older than the last one, or one after 2 s of silence from
+        a simulator that sent a new HEARTBEAT; a late duplicate (the last time_usec again) is
+        neither. After the silence and the HEARTBEAT, a sample that continues the old clock
+        (within 1 s after it) is the same simulation going on after a pause."""
+        last = self.last_t
+        if last < 0:
+            return False
+        if t < last - NEW_SIM_BACK_US:
+            return True
+        if self._hb_after_silence and t != last:
+            return not last < t <= last + NEW_SIM_BACK_US
+        return False
+
+    def _new_simulation(self, t: int) -> None:
+        """The simulator restarted: disarm, reset the estimator and the controller (the stack), a new
+        flight log, the GCS schedule restarted; the GCS link itself stays up."""
+        old = self.last_t
+        was_armed = bool(self.commander.armed)
+        self.new_simulations += 1
+        self._hb_after_silence = False
+        self.stack.new_simulation("new simulation (the simulator restarted)")
+        self.last_t = -1
+        self._last_reply = b""
+        self._gcs_due = 0
+        self._warned_stale = False
+        self.gcs.restart_clock()
+        if self.logger is not None:
+            try:
+                self.logger.start_flight(t)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("flight log new simulation", exc)
+        text = (f"Simulator restarted (time {old * 1e-6:.3f} s -> {t * 1e-6:.3f} s): new simulation, "
+                f"{'disarmed, ' if was_armed else ''}estimator and controller reset")
+        self.commander.event(SEV_CRITICAL if was_armed else SEV_WARNING, text)
+        self.say(text)
+
+    def _sim_lost_now(self, now: float) -> None:
+        """No HIL_SENSOR for SIM_LOST_S: say so, CRITICAL, and run the GCS link on the wall clock."""
+        self._sim_lost = True
+        self.sim_lost_count += 1
+        if self.last_t >= 0:
+            self._wall_ref = (self.last_t, self._last_sensor_wall)
+            why = f"no HIL_SENSOR for {now - self._last_sensor_wall:.1f} s"
+        else:
+            self._wall_ref = (0, self._t_start_wall)
+            why = "no HIL_SENSOR yet"
+        self.stack.sensors_lost(f"Simulator lost: {why} from {self.cfg.sim}")
+        self.say(f"simulator at {self.cfg.sim} lost ({why}): ground-station link on the wall clock")
+        self._next_lost_tick = now
+
+    def _sim_back(self, t: int) -> None:
+        self._sim_lost = False
+        self.gcs.restart_clock()  # back to simulated time (it may be behind the wall clock's)
+        self._gcs_due = 0
+        self.commander.event(SEV_NOTICE, f"Simulator back: HIL_SENSOR at {t * 1e-6:.3f} s")
+        self.say(f"simulator at {self.cfg.sim} back (time_usec {t})")
+
+    def _lost_tick(self, now: float) -> None:
+        """The GCS link while the simulator is lost: its clock is the last simulated time plus
+        the wall time since then (it only increases)."""
+        t0, w0 = self._wall_ref
+        t = t0 + int((now - w0) * 1e6)
+        if t > self.now_us:
+            self.now_us = t
+        try:
+            self.gcs.tick(self.now_us)
+        except Exception as exc:  # noqa: BLE001
+            self._fault("gcs tick", exc)
+
+    def _hil_summary(self, now: float) -> None:
+        """Every HIL_SUMMARY_S (wall): one STATUSTEXT if the link repeated or lost something."""
+        self._summary_at = now + HIL_SUMMARY_S
+        d0, s0, n0 = self._summary_base
+        dd, ds = self.duplicates - d0, self.stale - s0
+        self._summary_base = (self.duplicates, self.stale, self.new_simulations)
+        if dd or ds:
+            self.commander.event(SEV_NOTICE, f"HIL link: {dd} repeated samples answered again, {ds} late ones "
+                                             f"ignored in {HIL_SUMMARY_S:g} s")
+
+    def _series_sample(self) -> None:
+        """--sample-interval: RSS (kB), open descriptors and the latency p99 of the recent steps."""
+        self._next_series_us = self.now_us + int(self.cfg.sample_every_s * 1e6)
+        self.series.append({"t_s": round(self.now_us * 1e-6, 3), "wall_s": round(_monotonic() - self._t_start_wall, 3),
+                            "rss_kb": rss_kb(), "fds": open_fds(), "steps": self.steps,
+                            "latency_p99_us": self.latency.summary_us()["p99"]})
 
     def _on_hil(self, limit: int = 0) -> int:
         """Handle what the HIL socket has (at most ``limit`` datagrams, 0 = all); the number of
@@ -329,6 +468,8 @@ class Daemon:
                     self.truth_ignored += 1
                 elif mid == _HB:
                     self.sim_heartbeats += 1
+                    if self.last_t >= 0 and _monotonic() - self._last_sensor_wall >= NEW_SIM_SILENCE_S:
+                        self._hb_after_silence = True  # (SPEC: the next sample may start a new simulation)
             except Exception as exc:
                 self._fault(f"HIL message {mid}", exc)
         return len(msgs)
@@ -433,8 +574,24 @@ class Daemon:
                 self._status_line()
         if len(self._hil_told) < 2 and (link.bad or link.rx_foreign):
             self._hil_news()
+        if now >= self._summary_at:
+            self._hil_summary(now)
+        if self._next_series_us >= 0 and self.now_us >= self._next_series_us and self.cfg.sample_every_s > 0:
+            self._series_sample()
         self._rebuild_poller()  # a TCP (re)connect or drop changes the HIL socket
-        return min(self._next_hb, self._next_wait_msg, self._next_status)
+        due = min(self._next_hb, self._next_wait_msg, self._next_status, self._summary_at)
+        if not self._sim_lost:
+            since = self._last_sensor_wall if self.last_t >= 0 else self._t_start_wall
+            if now - since >= SIM_LOST_S:
+                self._sim_lost_now(now)
+            else:
+                due = min(due, since + SIM_LOST_S)
+        if self._sim_lost:
+            if now >= self._next_lost_tick:
+                self._next_lost_tick = now + LOST_TICK_S
+                self._lost_tick(now)
+            due = min(due, self._next_lost_tick)
+        return due
 
     def _status_line(self) -> None:
         lat = self.latency.summary_us()
@@ -445,6 +602,8 @@ class Daemon:
     def run(self) -> int:
         self.stop = hil.StopFlag()
         now = time.monotonic()
+        self._t_start_wall = now
+        self._summary_at = now + HIL_SUMMARY_S
         self._next_hb = now + 1.0
         self._next_wait_msg = now + self.cfg.wait_msg_every_s
         self._next_status = now + self.cfg.status_every_s
@@ -621,8 +780,16 @@ class Daemon:
             "faults": dict(self.faults),
             "hil": {"rx": link.rx_packets if link else 0, "bad": link.bad if link else 0,
                     "foreign": link.rx_foreign if link else 0, "tx": link.tx_packets if link else 0,
-                    "tx_errors": link.tx_errors if link else 0},
+                    "tx_errors": link.tx_errors if link else 0,
+                    # SPEC "HIL link faults": replies sent again, repeated samples, late (older) samples
+                    "resends": self.resends, "dups": self.duplicates, "late": self.stale},
+            "new_simulations": self.new_simulations,
+            "sim_lost": self.sim_lost_count,
+            "estimator_resets_at_rest": self.stack.estimator_resets,
+            "failures_injected": self.stack.failures.injected,
         }
+        if self.series or self.cfg.sample_every_s > 0:
+            d["series"] = list(self.series)
         g = self.gcs
         if g is not None:
             d["gcs"] = {**dict(g.stats), "rx_datagrams": g.rx_datagrams, "errors": dict(g.errors),

@@ -6,13 +6,15 @@ from __future__ import annotations
 
 from fc.control import PARAMS as _CONTROL
 from fc.estimation import PARAMS as _ESTIMATION
+from fc.failure import PARAMS as _FAILURE
 from fc.nav_params import PARAMS as _NAV
 from fc.params import ParamDef, ParamStore
 
 
 def all_param_defs() -> list[ParamDef]:
-    """Every parameter of the fc, in registry order (estimation, control, commander/navigation)."""
-    return list(_ESTIMATION) + list(_CONTROL) + list(_NAV)
+    """Every parameter of the fc, in registry order (estimation, control, commander/navigation,
+    failure injection)."""
+    return list(_ESTIMATION) + list(_CONTROL) + list(_NAV) + list(_FAILURE)
 
 
 def default_store() -> ParamStore:

@@ -10,18 +10,70 @@ step::
 The commander runs at most every Commander.PERIOD_US of simulated time (250 Hz); the estimator,
 the controller and the mixer on every sample. GPS fixes go to :meth:`gps`; a tick of the
 real-time timer without a new sample goes to :meth:`sensor_gap`.
+
+Besides the step (docs/ROBUSTNESS.md, "Faults on the links and in the processes"):
+
+* **failure injection** (:mod:`fc.failure`, MAV_CMD_INJECT_FAILURE): while a failure is in force,
+  the sample and the GPS fix go through the injector before the core, and the motor command after
+  it (:meth:`inject_failure`);
+* **a new simulation** (:meth:`new_simulation`: the simulator restarted, its clock went back):
+  disarmed, estimator and controller back to their initial state, the commander's simulated-time
+  stamps forgotten; parameters, mission and ground-station state are kept;
+* **at rest before the estimate is trusted** (:class:`RestDetector`): after a start or a new
+  simulation, until the estimator has converged on samples of a vehicle at rest, a vehicle that
+  moves (an fc restarted under a vehicle in the air: it falls once the new fc answers with its
+  motors off) restarts the estimator's alignment when it comes to rest. Without it the baro zero
+  and the GPS origin were taken in the air and the vehicle on the ground read z = +3 m.
+
+The three share one flag, so the common step costs one attribute test more than the bare step.
 """
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
 from fc.airframe import Vehicle
 from fc.commander import Commander
 from fc.core import FlightCore
-from fc.messages import ActuatorCommand, GpsSample, SensorSample, StateEstimate
+from fc.failure import FailureInjector
+from fc.geometry import G
+from fc.messages import FIELDS_ACCEL, FIELDS_GYRO, ActuatorCommand, GpsSample, SensorSample, StateEstimate
 from fc.mission import MissionStore
+from fc.modes import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING
 from fc.params import ParamStore
+
+REST_TAU_S = 0.05  # s, low-pass of the rest detector
+REST_ACC = 1.0  # m/s^2: | |f| - g | (low-passed) above this = moving (free fall is 9.8; sensor noise <= 0.05)
+REST_RATE = 0.2  # rad/s: |gyro| (low-passed) above this = moving
+_sqrt = math.sqrt
+
+
+class RestDetector:
+    """Is the vehicle at rest? From the raw IMU: the specific force's magnitude near g and the
+    angular rate near zero, each low-passed (REST_TAU_S). ``update(sample, dt)`` -> moving."""
+
+    def __init__(self) -> None:
+        self.acc_lp = 0.0  # | |f| - g |, low-passed
+        self.rate_lp = 0.0  # |omega|, low-passed
+        self.moving = False
+        self._first = True
+
+    def update(self, s: SensorSample, dt: float) -> bool:
+        f = s.fields_updated or (FIELDS_ACCEL | FIELDS_GYRO)
+        if f & FIELDS_ACCEL == FIELDS_ACCEL and f & FIELDS_GYRO == FIELDS_GYRO:
+            a = abs(_sqrt(s.ax * s.ax + s.ay * s.ay + s.az * s.az) - G)
+            w = _sqrt(s.gx * s.gx + s.gy * s.gy + s.gz * s.gz)
+            if a == a and w == w:  # NaN: no information
+                if self._first:
+                    self._first = False
+                    self.acc_lp, self.rate_lp = a, w
+                else:
+                    k = dt / (REST_TAU_S + dt)
+                    self.acc_lp += (a - self.acc_lp) * k
+                    self.rate_lp += (w - self.rate_lp) * k
+                self.moving = self.acc_lp > REST_ACC or self.rate_lp > REST_RATE
+        return self.moving
 
 
 class FlightStack:
@@ -38,14 +90,27 @@ class FlightStack:
         self.core = FlightCore(vehicle, store)
         self.commander = Commander(store, self.core, mission)
         self.commander.clock = clock
+        self.failures = FailureInjector(store, n_motors=len(self.core.cmd.u), on_change=self._update_special,
+                                        say=lambda text: self.commander.event(SEV_WARNING, text))
         self._cmd = self.core.cmd
+        self.settling = True  # the estimate is not yet known to come from a vehicle at rest
+        self.rest = RestDetector()
+        self.estimator_resets = 0  # alignments restarted because the vehicle moved (statistics)
+        self.new_simulations = 0
+        self._last_t = -1
+        self._special = True  # settling, or a failure in force: the slow path of step()
 
     @property
     def est(self) -> StateEstimate:
         return self.core.est
 
+    def _update_special(self) -> None:
+        self._special = self.settling or self.failures.active
+
     def step(self, sample: SensorSample) -> ActuatorCommand:
         """One control step on one sensor sample. Returns the reused ActuatorCommand."""
+        if self._special:
+            return self._step_special(sample)
         core = self.core
         c = self.commander
         est = core.estimate(sample)
@@ -54,7 +119,52 @@ class FlightStack:
         cmd.gripper = c.gripper
         return cmd
 
+    def _step_special(self, sample: SensorSample) -> ActuatorCommand:
+        """The step while settling or while a failure is injected (see the module docstring)."""
+        core = self.core
+        c = self.commander
+        inj = self.failures
+        if inj.sensors_failed:
+            sample = inj.sample(sample)
+        if self.settling:
+            self._settle(sample)
+        est = core.estimate(sample)
+        sp = c.update(sample.time_us, est)
+        cmd = core.control(sp, c.control_mode)
+        cmd.gripper = c.gripper
+        if self.settling and (c.armed or (est.converged and not self.rest.moving)):
+            self.settling = False  # converged at rest (or armed: the pilot's decision): done
+            self._update_special()
+        if inj.motors_failed:
+            return inj.motors(cmd)
+        return cmd
+
+    def _settle(self, sample: SensorSample) -> None:
+        """Before the estimate is trusted: a vehicle that starts or stops moving while disarmed
+        restarts the estimator's alignment (it must align on samples taken at rest)."""
+        t = sample.time_us
+        dt = (t - self._last_t) * 1e-6 if self._last_t >= 0 else 0.0
+        self._last_t = t
+        if not 0.0 < dt < 0.1:
+            dt = 0.002
+        was = self.rest.moving
+        moving = self.rest.update(sample, dt)
+        if moving != was and not self.commander.armed:
+            self.estimator_resets += 1
+            self.core.reset_estimator()
+            self.commander.estimator_reset("vehicle moving before the estimator converged")
+            if not moving:
+                self.commander.event(SEV_NOTICE, "Vehicle at rest: estimator aligning")
+            else:
+                self.commander.event(SEV_WARNING, "Vehicle moving before the estimator converged: "
+                                                  "waiting for it to come to rest")
+
     def gps(self, fix: GpsSample) -> None:
+        inj = self.failures
+        if inj.sensors_failed:
+            fix = inj.gps(fix)
+            if fix is None:
+                return
         self.core.update_gps(fix)
 
     def sensor_gap(self, gap_s: float, dt: float) -> ActuatorCommand | None:
@@ -66,4 +176,34 @@ class FlightStack:
             return None
         cmd = self.core.control(sp, c.control_mode)
         cmd.gripper = c.gripper
+        if self.failures.motors_failed:
+            return self.failures.motors(cmd)
         return cmd
+
+    # -- faults (docs/ROBUSTNESS.md) ----------------------------------------------------------------
+    def inject_failure(self, unit: float, ftype: float, instance: float = 0.0) -> tuple[int, str]:
+        """MAV_CMD_INJECT_FAILURE: (MAV_RESULT, the STATUSTEXT to send). A STUCK sensor repeats
+        what the core received last."""
+        return self.failures.inject(unit, ftype, instance, self.core.sample, self.core.gps)
+
+    def new_simulation(self, reason: str) -> None:
+        """The simulator restarted (its clock went back): disarm, estimator and controller back to
+        their initial state, every simulated-time stamp of the commander forgotten, injected
+        failures cleared; then the estimate must converge at rest again before arming."""
+        self.new_simulations += 1
+        self.core.reset_estimator(clock_restart=True)
+        self.commander.estimator_reset(reason, clock_restart=True)
+        if self.failures.active:
+            self.failures.clear()
+        self.rest = RestDetector()
+        self._last_t = -1
+        self.settling = True
+        self._update_special()
+
+    def sensors_lost(self, text: str) -> None:
+        """No samples for a while (the host's wall clock): the vehicle is CRITICAL until they
+        return (HEARTBEAT system_status; the commander clears it at the next finite estimate)."""
+        c = self.commander
+        c.critical = True
+        c.changed = True
+        c.event(SEV_CRITICAL, text)

@@ -49,9 +49,15 @@ class BridgeConfig:
     log_path: str | None = None
     truth_rate_hz: float = 50.0
     status_every_s: float = 5.0
-    reply_timeout_s: float = 1.0
+    resend_s: float = 0.05  # lockstep: resend a sample whose reply has not come within this (wall; UDP)
+    reply_timeout_s: float = 1.0  # TCP (reliable: nothing to resend early) and the warning's first time
     wait_msg_every_s: float = 3.0
+    heartbeat_s: float = 1.0  # the simulator's own HEARTBEAT (wall): a restarted simulator introduces itself
+    stats_path: str | None = None  # --stats-file: counters at exit (JSON)
     quiet: bool = False
+
+
+RESEND_COPIES = 2  # a resend goes out twice: one lost copy costs nothing more
 
 
 class TruthLog:
@@ -107,10 +113,14 @@ class Bridge:
         self.log = TruthLog(cfg.log_path, getattr(world, "TRUTH_HEADER", None) or SPEC_TRUTH_HEADER) \
             if cfg.log_path else None
         self.cmd = ActuatorCommand()
-        # counters
+        # counters (SPEC "HIL link faults": hil.resends, hil.dups, hil.late)
         self.steps = 0
-        self.stale = 0
-        self.resends = 0
+        self.stale = 0  # replies for no sample in flight (older than the last answered, or never sent)
+        self.resends = 0  # samples sent again (their reply was late or lost)
+        self.dups = 0  # replies for the sample answered just before (a duplicated datagram, a resend's answer)
+        self.late = 0  # replies that came after their sample had been resent
+        self.stall_max_s = 0.0  # longest wait for one reply (wall)
+        self.stalls_over = 0  # waits longer than 2 x resend_s
         self.gps_sent = 0
         self.truth_sent = 0
         self.behind = 0  # realtime / paced: times the wall clock ran ahead and we resynchronised
@@ -122,6 +132,13 @@ class Bridge:
         self._poller = None
         self._poll_link_fd = -2
         self._poll_gen = -1  # link.generation when the poller was last checked against the sockets
+        self._answered_us = -1  # time_usec of the last sample whose reply was taken
+        udp = link.endpoint.proto == "udp"
+        self.resend_s = cfg.resend_s if udp else cfg.reply_timeout_s
+        self._copies = RESEND_COPIES if udp else 1
+        self._next_hb = 0.0
+        if udp and link.blocking_wait:  # the blocking wait for the reply must not outlast the resend timer
+            link.set_wait(min(hil.WAIT_S, self.resend_s))
 
     # -- output ----------------------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -137,6 +154,40 @@ class Bridge:
 
     def _stopped(self) -> bool:
         return self.stop is not None and self.stop.set
+
+    def _heartbeat(self, now: float) -> None:
+        """The simulator's HEARTBEAT, every heartbeat_s of wall time (the fc takes a HEARTBEAT
+        after 2 s of silence as the sign of a restarted simulator)."""
+        self._next_hb = now + self.cfg.heartbeat_s
+        if self.link.peer is not None or self.link.connected:
+            self.link.send(hil.sim_heartbeat_msg())
+
+    def stats(self) -> dict:
+        """What ``--stats-file`` holds (JSON)."""
+        wall = time.monotonic() - self._t_start if self._t_start else 0.0
+        link = self.link
+        d = {"steps": self.steps, "sim_time_s": self.world.time_us * 1e-6, "wall_s": round(wall, 3),
+             "steps_per_s": self.steps / wall if wall > 0 else 0.0,
+             "hil": {"resends": self.resends, "dups": self.dups, "late": self.late, "stale": self.stale,
+                     "rx": link.rx_packets, "tx": link.tx_packets, "bad": link.bad, "foreign": link.rx_foreign},
+             "resend_ms": self.resend_s * 1e3,
+             "stall_max_ms": round(self.stall_max_s * 1e3, 3),
+             "stalls_over_2x_resend": self.stalls_over,
+             "gps_sent": self.gps_sent, "truth_sent": self.truth_sent, "behind": self.behind}
+        if isinstance(link, hil.FaultyLink):  # sim-bridge --link-loss / --link-dup
+            d["link_faults"] = link.stats()
+        return d
+
+    def write_stats(self) -> None:
+        if not self.cfg.stats_path:
+            return
+        try:
+            import json
+
+            with open(self.cfg.stats_path, "w") as f:
+                json.dump(self.stats(), f, indent=1)
+        except OSError as exc:
+            self.warn(f"--stats-file {self.cfg.stats_path}: {exc.strerror}")
 
     # -- sending one step ----------------------------------------------------------------------
     def _emit(self, sample) -> None:
@@ -244,38 +295,46 @@ class Bridge:
 
     def _wait_reply(self, want_us: int):
         """Lockstep: the HIL_ACTUATOR_CONTROLS echoing ``want_us`` -> ActuatorCommand, or None if
-        stopped. Resends the sample after ``reply_timeout_s`` without an answer.
+        stopped. A sample whose reply has not come within ``resend_s`` (wall) is sent again, as
+        RESEND_COPIES datagrams; the second resend follows half a period after the first (two lost
+        rounds still end within 2 x resend_s), the later ones every period. A warning after
+        reply_timeout_s, and every 5 s after that.
 
-        The hot path is one blocking recvfrom on UDP (``link.blocking_wait``), else one poll (it
-        returns at once when the reply is already there) and one recv of the one datagram it
-        announced; the clock, the link's news, the resend timer, the stop flag and the status
-        line are looked at only when that did not bring the reply."""
+        The hot path is one blocking recvfrom on UDP (``link.blocking_wait``, at most resend_s),
+        else one poll (it returns at once when the reply is already there) and one recv of the
+        one datagram it announced; the clock, the link's news, the resend timer, the stop flag and
+        the status line are looked at only when that did not bring the reply."""
         link = self.link
         cmd = self.cmd
-        timeout = self.cfg.reply_timeout_s
+        period = self.resend_s
         gen = link.generation  # a new fc adopted while waiting (UDP takeover, TCP reconnect) is started off
         mono = time.monotonic
-        resend_at = mono() + timeout
+        start = mono()
+        resend_at = start + period
         fd = self._poll_link_fd
         if link.blocking_wait and fd >= 0 and gen == self._poll_gen and not link.events:
-            # UDP: one blocking recvfrom (up to hil.WAIT_S; a signal is seen after it)
+            # UDP: one blocking recvfrom (up to resend_s; a signal is seen after it)
             for _t, m in link.recv1(0):
                 if m.__class__ is _FastAct and m.time_usec == want_us:
+                    self._answered_us = want_us
                     return hil.msg_to_cmd(m, cmd)
                 self._not_the_reply(m, want_us)
         elif fd >= 0 and gen == self._poll_gen and not link.events:  # the sockets did not change
             try:
-                ev = self._poller.poll(int(min(timeout, 0.5) * 1000.0 + 0.999))
+                ev = self._poller.poll(int(min(period, 0.5) * 1000.0 + 0.999))
             except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
                 ev = ()
             if len(ev) == 1 and ev[0][0] == fd:
                 for _t, m in link.recv1():
                     if m.__class__ is _FastAct and m.time_usec == want_us:
+                        self._answered_us = want_us
                         return hil.msg_to_cmd(m, cmd)
                     self._not_the_reply(m, want_us)
             elif ev:
                 self._poll_events(ev)
         misses = 0
+        warn_at = start + self.cfg.reply_timeout_s
+        warned = 0
         while True:
             if self._stopped():
                 return None
@@ -283,37 +342,54 @@ class Bridge:
             if link.generation != gen:  # a new fc (UDP takeover / TCP reconnect): start it off
                 self._events()
                 gen = link.generation
+                self._heartbeat(now)
                 link.send_bytes(self._sensor_buf)
                 self.resends += 1
-                resend_at = now + timeout
+                misses = 1
+                resend_at = now + period
             elif now >= resend_at:
                 misses += 1
                 self.resends += 1
-                if not link.connected:
-                    if misses == 1 or misses % 5 == 0:
-                        self.say(f"fc disconnected; waiting on {link.endpoint} (sim time {want_us * 1e-6:.3f} s)")
-                else:
-                    if misses == 1 or misses % 5 == 0:
-                        self.warn(f"no HIL_ACTUATOR_CONTROLS for time_usec {want_us} after "
-                                  f"{misses * timeout:.0f} s; resending HIL_SENSOR")
-                    link.send_bytes(self._sensor_buf)
-                resend_at = now + timeout
+                if link.connected:
+                    for _ in range(self._copies):
+                        link.send_bytes(self._sensor_buf)
+                elif misses == 1 or misses % 100 == 0:
+                    self.say(f"fc disconnected; waiting on {link.endpoint} (sim time {want_us * 1e-6:.3f} s)")
+                resend_at = now + (0.5 * period if misses == 1 else period)
+            if now >= warn_at and link.connected:
+                warned += 1
+                self.warn(f"no HIL_ACTUATOR_CONTROLS for time_usec {want_us} after {now - start:.0f} s; "
+                          f"resending HIL_SENSOR every {period * 1e3:g} ms")
+                warn_at = now + (5.0 if warned > 1 else 4.0)
+            if now >= self._next_hb:
+                self._heartbeat(now)
             if now >= self._status_t + self.cfg.status_every_s:
                 self._status()
             if link.events:
                 self._events()
             if not link.connected:
                 link.service()
-            if self._poll(min(resend_at - now, 0.5)):
+            if self._poll(max(0.0, min(resend_at - now, 0.5))):
                 for _t, m in link.recv(1):
                     if m.get_msgId() == _ACT and m.time_usec == want_us:
+                        self._answered_us = want_us
+                        waited = mono() - start
+                        if misses:
+                            self.late += 1
+                        if waited > self.stall_max_s:
+                            self.stall_max_s = waited
+                        if waited > 2.0 * period:
+                            self.stalls_over += 1
                         return hil.msg_to_cmd(m, cmd)
                     self._not_the_reply(m, want_us)
 
     def _not_the_reply(self, m, want_us: int) -> None:
         mid = m.get_msgId()
         if mid == _ACT:
-            self.stale += 1  # an answer to another sample (time_usec != want_us)
+            if m.time_usec == self._answered_us:
+                self.dups += 1  # the sample before, answered again (a duplicate, or the answer to a resend)
+            else:
+                self.stale += 1  # an answer to no sample in flight (time_usec != want_us)
         elif mid != _HB:
             self._handle_other(m)
 
@@ -330,7 +406,8 @@ class Bridge:
             self.say(f"done: t={t_us * 1e-6:.3f} s, {self.steps} steps in {wall:.2f} s wall "
                      f"({sps:.0f} steps/s, {t_us * 1e-6 / wall if wall > 0 else 0:.2f}x real time), "
                      f"resends {self.resends}, stale replies {self.stale}, ignored packets {self.link.rx_foreign}, "
-                     f"bad packets {self.link.bad}")
+                     f"bad packets {self.link.bad}, duplicate replies {self.dups}, late replies {self.late}, "
+                     f"longest wait {self.stall_max_s * 1e3:.1f} ms")
         else:
             self.say(f"t={t_us * 1e-6:8.2f} s  rtf={rtf:6.2f}x  alt={-tr.z:7.3f} m  "
                      f"mass={self.world.mass:.3f} kg  steps={self.steps}")
@@ -346,6 +423,7 @@ class Bridge:
             if not self.wait_for_fc():
                 return 0
             self._t_start = self._status_t = time.monotonic()
+            self._heartbeat(self._t_start)
             if self.cfg.realtime:
                 self._run_realtime()
             else:
@@ -355,6 +433,7 @@ class Bridge:
         finally:
             if self.log is not None:
                 self.log.close()
+            self.write_stats()
 
     def _run_lockstep(self) -> None:
         world = self.world
@@ -380,8 +459,12 @@ class Bridge:
                 elif now - target > 0.25:  # far behind (slow fc): do not burst to catch up
                     wall0 += now - target
                     self.behind += 1
-            if self.steps % 256 == 0 and time.monotonic() >= self._status_t + self.cfg.status_every_s:
-                self._status()
+            if self.steps & 255 == 0:
+                now = time.monotonic()
+                if now >= self._status_t + self.cfg.status_every_s:
+                    self._status()
+                if now >= self._next_hb:
+                    self._heartbeat(now)
 
     def _run_realtime(self) -> None:
         world, link = self.world, self.link
@@ -421,5 +504,8 @@ class Bridge:
             self._emit(sample)
             if self.steps % 64 == 0:
                 self._events()
-                if time.monotonic() >= self._status_t + self.cfg.status_every_s:
+                now = time.monotonic()
+                if now >= self._status_t + self.cfg.status_every_s:
                     self._status()
+                if now >= self._next_hb:
+                    self._heartbeat(now)

@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="HIL endpoint: UDP bind address (default udp:127.0.0.1:4560) or a TCP listener")
     p.add_argument("--scenario", metavar="FILE.toml", help="scenario file (default: Table I vehicle, no noise, no events)")
     p.add_argument("--duration", type=_positive_or_zero, metavar="S",
-                   help="stop after S s of simulated time (default: the scenario's duration; 0 = until stopped)")
+                   help="stop after S s of simulated time (default: the scenario's duration; without one, "
+                        "and with 0, until stopped)")
     p.add_argument("--speed", type=_positive_or_zero, default=1.0, metavar="N",
                    help="lockstep pacing: N x real time (default 1); 0 = as fast as possible")
     p.add_argument("--realtime", action="store_true",
@@ -72,7 +73,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-interval", type=_positive_or_zero, default=5.0, metavar="S",
                    help="status line every S s of wall time (default 5)")
     p.add_argument("--quiet", action="store_true", help="no status lines (warnings and errors only)")
+    # HIL link faults (SPEC "HIL link faults")
+    p.add_argument("--link-loss", type=_probability, default=0.0, metavar="P",
+                   help="drop each HIL datagram sent or received with probability P (seeded by --seed; UDP)")
+    p.add_argument("--link-dup", type=_probability, default=0.0, metavar="P",
+                   help="duplicate each HIL datagram sent or received with probability P (seeded by --seed; UDP)")
+    p.add_argument("--resend-ms", type=_positive_ms, default=50.0, metavar="MS",
+                   help="lockstep over UDP: resend a sample whose reply has not come within MS of wall time "
+                        "(default 50)")
+    p.add_argument("--stats-file", metavar="FILE.json",
+                   help="write the counters (steps, hil.resends / dups / late, longest wait) here at exit")
     return p
+
+
+def _probability(text: str) -> float:
+    v = _positive_or_zero(text)
+    if not v < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text!r}")
+    return v
+
+
+def _positive_ms(text: str) -> float:
+    v = _positive_or_zero(text)
+    if not 1.0 <= v <= 10000.0:
+        raise argparse.ArgumentTypeError(f"must be 1..10000 ms, got {text!r}")
+    return v
+
+
+def scenario_has_duration(path: str | None) -> bool:
+    """The scenario file gives a ``duration`` (without one, and without --duration, sim-bridge
+    runs until stopped, as Gazebo and jMAVSim do)."""
+    if not path:
+        return False
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            return "duration" in tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError):
+        return False  # (load_scenario has said what is wrong with the file already)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,7 +152,11 @@ def _main(argv: list[str] | None) -> int:
     except ConfigError as exc:
         return fail(str(exc))
 
-    duration = args.duration if args.duration is not None else scenario.duration_s
+    # SPEC: without --duration and without a scenario duration, run until stopped
+    duration = args.duration if args.duration is not None else (
+        scenario.duration_s if scenario_has_duration(args.scenario) else None)
+    if (args.link_loss or args.link_dup) and ep.proto != "udp":
+        return fail("--link-loss / --link-dup apply to the UDP link (TCP neither loses nor duplicates)")
     if args.log:
         try:
             open(args.log, "a").close()  # fail now, with one line, rather than after the wait
@@ -124,6 +167,8 @@ def _main(argv: list[str] | None) -> int:
         link = hil.open_sim_link(ep, args.sysid, args.compid)
     except hil.LinkError as exc:
         return fail(str(exc), 1)
+    if args.link_loss or args.link_dup:
+        link = hil.FaultyLink(link, args.link_loss, args.link_dup, seed=scenario.seed)
 
     from sim_bridge.bridge import Bridge, BridgeConfig
 
@@ -133,6 +178,7 @@ def _main(argv: list[str] | None) -> int:
         duration_s=duration, speed=0.0 if args.realtime else args.speed, realtime=args.realtime,
         log_path=args.log, truth_rate_hz=args.truth_rate,
         status_every_s=args.status_interval if args.status_interval > 0 else math.inf, quiet=args.quiet,
+        resend_s=args.resend_ms * 1e-3, stats_path=args.stats_file,
     )
     stop = hil.StopFlag()
     bridge = None

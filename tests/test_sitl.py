@@ -110,16 +110,18 @@ def test_sim_bridge_lockstep_contract(procs, free_udp_port):
         assert hil.whole_groups(fu) == fu and fu & (FIELDS_ACCEL | FIELDS_GYRO) == FIELDS_ACCEL | FIELDS_GYRO
         assert first.zacc == pytest.approx(-9.8, abs=0.05)  # specific force FRD at rest
         assert 900.0 < first.abs_pressure < 1013.25  # hPa at 488 m AMSL
-        # lockstep: no reply, no step
-        assert [m for m in fc.collect(0.3) if m.get_msgId() == hil.MSG_HIL_SENSOR] == []
+        # lockstep: no reply, no step -- only the same sample again, every --resend-ms (50 ms) of
+        # wall time, two copies a time (SPEC "HIL link faults")
+        again = [m for m in fc.collect(0.3) if m.get_msgId() == hil.MSG_HIL_SENSOR]
+        assert {m.time_usec for m in again} == {0}, [m.time_usec for m in again]
+        assert 4 <= len(again) <= 2 * 8, len(again)  # 50, 75, 125, 175, 225, 275 ms: 6 rounds of 2
         # a stale reply (wrong time_usec) and a reply from another socket do not step it either
         arm = ActuatorCommand(time_us=123456, u=[0.0] * 4, armed=True)
         fc.send(hil.cmd_to_msg(arm), ep)
         arm.time_us = 0
         stranger.send(hil.cmd_to_msg(arm), ep)
-        again, seen = fc.wait_for(_is(hil.MSG_HIL_SENSOR), 1.8)
-        # ... but after about 1 s without an answer the same sample comes again
-        assert again is not None and again.time_usec == 0, seen
+        seen = fc.collect(0.8)  # (and after 1 s without an answer, a warning says so)
+        assert {m.time_usec for m in seen if m.get_msgId() == hil.MSG_HIL_SENSOR} == {0}, seen
         # the right answer steps exactly once
         sensors, gps, truth = [0], [], []
         order_ok = True
@@ -140,6 +142,8 @@ def test_sim_bridge_lockstep_contract(procs, free_udp_port):
                 for m in ms:
                     mid = m.get_msgId()
                     if mid == hil.MSG_HIL_SENSOR:
+                        if m.time_usec == want:
+                            continue  # a resend of the sample just answered (this reply was late)
                         assert nxt is None, "two HIL_SENSOR for one reply"
                         nxt = m
                         if pending_gps_time is not None and pending_gps_time != m.time_usec:

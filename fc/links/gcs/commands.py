@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as ML
 
 from fc.commander import FORCE_MAGIC
-from fc.modes import ACCEPTED, FAILED, SEV_ERROR, TEMPORARILY_REJECTED, UNSUPPORTED
+from fc.modes import ACCEPTED, DENIED, FAILED, SEV_ERROR, SEV_INFO, SEV_WARNING, TEMPORARILY_REJECTED, UNSUPPORTED
 
 if TYPE_CHECKING:  # pragma: no cover
     from .link import GcsLink, Peer
@@ -75,6 +75,7 @@ class Commands:
             ML.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             ML.MAV_CMD_GET_HOME_POSITION: self.get_home_position,
             ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.request_autopilot_capabilities,
+            ML.MAV_CMD_INJECT_FAILURE: self.inject_failure,
         }
 
     # -- the receive side -----------------------------------------------------------------------
@@ -219,6 +220,19 @@ class Commands:
     def request_autopilot_capabilities(self, k: Command) -> Result:
         s = self.s
         return ACCEPTED, (lambda: s.send(k.link, s.streams.autopilot_version(k.link), k.peer.addr))
+
+    def inject_failure(self, k: Command) -> Result:
+        """MAV_CMD_INJECT_FAILURE (420): p1 unit, p2 type, p3 instance (fc/failure.py), behind
+        SYS_FAILURE_EN; what was done or why not is said in a STATUSTEXT."""
+        s = self.s
+        if s.inject_failure is None:
+            return UNSUPPORTED, None
+        result, text = s.inject_failure(k.p1, k.p2, k.p3)
+        if result == DENIED:
+            return s.commander.deny("Failure injection", text)[0], None
+        if text:
+            s.commander.event(SEV_WARNING if result == ACCEPTED else SEV_INFO, text)
+        return result, None
 
 
 __all__ = ["Command", "Commands", "INT32_MAX"]

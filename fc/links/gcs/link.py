@@ -11,6 +11,7 @@ from fc import signing as SG
 from fc.ratelimit import TokenBucket
 
 MAX_PEERS = 16
+PEER_TIMEOUT_S = 5.0  # wall: a peer silent this long is forgotten (5 heartbeats; MAVSDK / QGC time a link out at 3 s)
 MAX_DATAGRAM = 2048  # bytes parsed per datagram (a MAVLink 2 frame is at most 280); larger: dropped
 POLL_MAX_DATAGRAMS = 64  # per poll() call, all sockets
 POLL_BUDGET_S = 0.001  # wall time per poll() call
@@ -108,6 +109,16 @@ class GcsLink:
             p.bucket.t = now
         p.last_rx = now
         return p
+
+    def expire_peers(self, now: float, timeout_s: float = PEER_TIMEOUT_S) -> int:
+        """Forget the peers silent for ``timeout_s`` of wall time (they get no more telemetry; a
+        peer that speaks again is a new peer). Returns how many were forgotten."""
+        if not self.peers:
+            return 0
+        gone = [a for a, p in self.peers.items() if now - p.last_rx > timeout_s]
+        for a in gone:
+            del self.peers[a]
+        return len(gone)
 
     def destinations(self) -> list[tuple]:
         dests = [self.endpoint]

@@ -80,8 +80,10 @@ class GcsServer:
 
     def __init__(self, endpoints, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
                  bind_host: str = "127.0.0.1", on_text: Callable[[int, str], None] | None = None,
-                 comm_errors: Callable[[], int] | None = None):
+                 comm_errors: Callable[[], int] | None = None,
+                 inject_failure: Callable[[float, float, float], tuple[int, str]] | None = None):
         self.commander = commander
+        self.inject_failure = inject_failure  # MAV_CMD_INJECT_FAILURE (fc.stack.FlightStack.inject_failure)
         self.store = store
         self.core = core
         self.sysid = sysid
@@ -109,6 +111,7 @@ class GcsServer:
         self._next_stream_us: int | None = None  # earliest next_due of any stream (None: rebuild, scan at once)
         self._schedules: list = []  # per link: (msg id, builder, interval us) of its enabled streams
         self._next_slow_us = 0  # next look at the wall-clock timers (simulated time)
+        self._expire_wall = 0.0  # next look for silent peers (wall clock)
         self._home_sent_version = -1
         self._mission_sent = (-1, -1)
         self.streams = Streams(self)
@@ -360,9 +363,22 @@ class GcsServer:
             self._next_slow_us = now_us + SLOW_TICK_US
             self._slow_timers()
 
+    def restart_clock(self) -> None:
+        """The simulated clock restarted or jumped (a new simulation, or the host's wall-clock
+        ticks while the simulator was lost): every stream is due from the next tick on."""
+        for link in self.links:
+            link.next_due.clear()
+        self._next_stream_us = None
+        self._next_slow_us = 0
+        self._last_tick_us = None
+
     def _slow_timers(self) -> None:
-        """Wall-clock timers: the error summary, mission upload retries."""
+        """Wall-clock timers: the error summary, mission upload retries, silent peers."""
         now = time.monotonic()
+        if now >= self._expire_wall:  # silent peers: once a second (wall)
+            self._expire_wall = now + 1.0
+            for link in self.links:
+                link.expire_peers(now)
         if now - self._summary_wall >= SUMMARY_S:  # a summary while errors keep coming (wall clock)
             bad = self.stats["rx_errors"]
             if bad > self._summary_errors and self._summary_wall > 0:

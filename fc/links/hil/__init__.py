@@ -15,6 +15,7 @@ like PX4's simulator module, one job per file::
     endpoint.py     Endpoint, parse_endpoint ('udp:HOST:PORT' / 'tcp:HOST:PORT'), LinkError
     transports.py   HilLink and the four transports (FcUdpLink, SimUdpServer, FcTcpLink,
                     SimTcpServer), open_fc_link / open_sim_link
+    faults.py       FaultyLink: seeded datagram loss and duplication (sim-bridge --link-loss / --link-dup)
     stopflag.py     StopFlag: SIGINT / SIGTERM -> a flag and a select() wake-up
 
 Geometry (the geodetic projection of ground truth, quaternion -> Euler) comes from
@@ -91,6 +92,7 @@ from .fastpath import (
     fast_decode_truth,
 )
 from .fastpath import _crc_binascii as _crc_binascii
+from .faults import FaultyLink
 from .stopflag import StopFlag
 from .transports import (
     RCVBUF,
@@ -122,7 +124,7 @@ __all__ = [
     "fast_decode_sensor", "fast_decode_actuator", "fast_decode_truth", "fast_decode_gps",
     # endpoints, transports, signals
     "Endpoint", "LinkError", "parse_endpoint", "HilLink", "FcUdpLink", "SimUdpServer", "FcTcpLink",
-    "SimTcpServer", "open_fc_link", "open_sim_link", "StopFlag",
+    "SimTcpServer", "open_fc_link", "open_sim_link", "StopFlag", "FaultyLink",
     # pymavlink's dialect module (hosts read ids and enums from it)
     "mavlink",
 ]

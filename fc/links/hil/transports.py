@@ -271,6 +271,12 @@ class SimUdpServer(_UdpMixin, HilLink):
         self.sock = s
         self.peer_timeout_s = peer_timeout_s
 
+    def set_wait(self, seconds: float) -> None:
+        """The longest blocking wait of ``recv1(0)`` (SO_RCVTIMEO; default WAIT_S)."""
+        if self.blocking_wait and self.sock is not None:
+            us = max(1000, int(seconds * 1e6))
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", us // 1_000_000, us % 1_000_000))
+
     def _accept(self, addr, data) -> bool:
         if addr == self.peer:
             return True
