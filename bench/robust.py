@@ -110,7 +110,7 @@ def sitl_fuzz(n: int, seed: int) -> dict:
     signed_rx.setblocking(False)
     v = Vehicle(f"udpin:127.0.0.1:{gcs_port}", timeout=30.0)
     sim = _spawn(["sim_bridge.cli", "--listen", ep, "--scenario", str(FUZZ_SCENARIO), "--speed", "0",
-                  "--duration", "0", "--log", str(csv)], sim_log)
+                  "--duration", "0", "--log", str(csv), "--resend-ms", "1000"], sim_log)  # (a resend = 1 s unanswered)
     time.sleep(0.3)
     fc = _spawn(["fc.cli", "--sitl", "--sim", ep, "--gcs", f"udp:127.0.0.1:{gcs_port}",
                  "--gcs", f"udp:127.0.0.1:{gcs2_port}", "--signing-key", str(keyfile),

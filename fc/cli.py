@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-interval", type=float, default=10.0, metavar="S",
                    help="status line every S s of wall time (default 10; 0 = never)")
     p.add_argument("--quiet", action="store_true", help="no status lines (warnings and errors only)")
+    p.add_argument("--sample-interval", type=float, default=0.0, metavar="S",
+                   help="every S s of simulated time, record RSS, open descriptors and the step latency p99 "
+                        "into --stats-file's 'series' (soak runs; default 0: off)")
     return p
 
 
@@ -168,8 +171,10 @@ def _main(argv: list[str] | None) -> int:
 
     from fc.daemon import Daemon, DaemonConfig
 
+    if not (math.isfinite(args.sample_interval) and args.sample_interval >= 0.0):
+        return fail(f"--sample-interval {args.sample_interval:g}: must be a number of seconds >= 0")
     cfg = DaemonConfig(sim=sim, gcs=gcs, realtime=args.realtime, rate_hz=args.rate, log_dir=args.log_dir,
-                       stats_file=args.stats_file, log_ab_s=args.log_ab,
+                       stats_file=args.stats_file, log_ab_s=args.log_ab, sample_every_s=args.sample_interval,
                        status_every_s=args.status_interval if args.status_interval > 0 else math.inf,
                        quiet=args.quiet)
     try:

@@ -384,6 +384,7 @@ class Daemon:
         self._last_reply = b""
         self._gcs_due = 0
         self._warned_stale = False
+        self._next_series_us = 0
         self.gcs.restart_clock()
         if self.logger is not None:
             try:
@@ -401,20 +402,23 @@ class Daemon:
         self.sim_lost_count += 1
         if self.last_t >= 0:
             self._wall_ref = (self.last_t, self._last_sensor_wall)
-            why = f"no HIL_SENSOR for {now - self._last_sensor_wall:.1f} s"
+            text = f"Simulator lost: no HIL_SENSOR from {self.cfg.sim} for {now - self._last_sensor_wall:.1f} s"
         else:
             self._wall_ref = (0, self._t_start_wall)
-            why = "no HIL_SENSOR yet"
-        self.stack.sensors_lost(f"Simulator lost: {why} from {self.cfg.sim}")
-        self.say(f"simulator at {self.cfg.sim} lost ({why}): ground-station link on the wall clock")
+            text = f"No simulator: no HIL_SENSOR from {self.cfg.sim} yet"
+        self.stack.sensors_lost(text)
+        self.say(f"{text}: ground-station link on the wall clock")
         self._next_lost_tick = now
 
     def _sim_back(self, t: int) -> None:
+        """Samples again after SIM_LOST_S: back to simulated time (behind the wall clock's)."""
         self._sim_lost = False
-        self.gcs.restart_clock()  # back to simulated time (it may be behind the wall clock's)
+        self.gcs.restart_clock()
         self._gcs_due = 0
-        self.commander.event(SEV_NOTICE, f"Simulator back: HIL_SENSOR at {t * 1e-6:.3f} s")
-        self.say(f"simulator at {self.cfg.sim} back (time_usec {t})")
+        text = (f"Simulator back: HIL_SENSOR at {t * 1e-6:.3f} s" if self.steps or self.last_t >= 0
+                else f"Simulator connected: first HIL_SENSOR at {t * 1e-6:.3f} s")
+        self.commander.event(SEV_NOTICE, text)
+        self.say(text)
 
     def _lost_tick(self, now: float) -> None:
         """The GCS link while the simulator is lost: its clock is the last simulated time plus
@@ -576,7 +580,7 @@ class Daemon:
             self._hil_news()
         if now >= self._summary_at:
             self._hil_summary(now)
-        if self._next_series_us >= 0 and self.now_us >= self._next_series_us and self.cfg.sample_every_s > 0:
+        if self.cfg.sample_every_s > 0 and self.now_us >= self._next_series_us:
             self._series_sample()
         self._rebuild_poller()  # a TCP (re)connect or drop changes the HIL socket
         due = min(self._next_hb, self._next_wait_msg, self._next_status, self._summary_at)

@@ -158,7 +158,7 @@ class FailureInjector:
                     self.motor_off[i] = t == OFF
             which = "motors" if inst == 0 else f"motor {inst}"
         else:
-            if t == STUCK and self.mode[u] != STUCK:
+            if t != OK:  # the unit fails now: keep what it reported last (a later STUCK repeats it)
                 self._hold(u, last_sample, last_fix)
             self.mode[u] = t
             which = UNIT_NAMES[u]
@@ -188,12 +188,12 @@ class FailureInjector:
             self.on_change()
 
     def _hold(self, u: int, s: SensorSample | None, fix: GpsSample | None) -> None:
-        """A unit becomes STUCK: keep what it reported last (while it was OK; PX4's _last_*)."""
+        """A unit fails: keep what it reported last while it was OK (PX4's _last_* values)."""
         if u == GPS:
             if fix is not None and self.mode[GPS] == OK:
                 _copy_fix(self._fix, fix)
             return
-        if s is not None and self.mode[u] == OK and not self.sensors_failed:  # (else sample() keeps _held current)
+        if s is not None and self.mode[u] == OK:  # (while other units fail, ``s`` carries this one's real values)
             self._held[u][:] = _group(s, u)
 
     # -- per step (only while a sensor failure is in force) ---------------------------------------------

@@ -48,7 +48,9 @@ def _now_ms(c, timeout: float = 5.0) -> int:
 
 
 def test_hostile_packets_at_a_flying_vehicle(sitl):
-    s = sitl(scenario=SCENARIO, duration=3600.0, fc_args=["--quiet"])
+    # --resend-ms 1000: a resend here means a sample left unanswered for a second (under the fuzz
+    # load a reply may take longer than the default 50 ms; that is a resend, not a lost step)
+    s = sitl(scenario=SCENARIO, duration=3600.0, fc_args=["--quiet"], sim_args=["--resend-ms", "1000"])
     c = s.gcs
     _arm_and_takeoff(s, 1.0)
     t_hold = _wait_hold(c, 1.0)

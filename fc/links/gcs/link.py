@@ -110,11 +110,13 @@ class GcsLink:
         p.last_rx = now
         return p
 
-    def expire_peers(self, now: float, timeout_s: float = PEER_TIMEOUT_S) -> int:
-        """Forget the peers silent for ``timeout_s`` of wall time (they get no more telemetry; a
-        peer that speaks again is a new peer). Returns how many were forgotten."""
+    def expire_peers(self, now: float, timeout_s: float | None = None) -> int:
+        """Forget the peers silent for ``timeout_s`` (default PEER_TIMEOUT_S) of wall time: they get
+        no more telemetry; a peer that speaks again is a new peer. Returns how many were forgotten."""
         if not self.peers:
             return 0
+        if timeout_s is None:
+            timeout_s = PEER_TIMEOUT_S
         gone = [a for a, p in self.peers.items() if now - p.last_rx > timeout_s]
         for a in gone:
             del self.peers[a]
