@@ -1,7 +1,7 @@
 """`make robust`: the robustness campaign, one table per part, every figure measured in this run.
 
-    python -m bench.robust [--packets 100000] [--seed 1] [--only fuzz,failsafes,realtime,envelope]
-                           [--out bench/robust.json]
+    python -m bench.robust [--packets 100000] [--seed 1] [--only fuzz,failsafes,...,soak]
+                           [--soak-hours 2] [--lossy-seconds 60] [--out bench/robust.json]
 
 1. **Hostile packets at a flying vehicle** (real `sim-bridge` + `fc --sitl`, lockstep over UDP, as
    fast as they go): take off to 1 m, hover, then ``--packets`` hostile datagrams spread evenly over
@@ -19,6 +19,11 @@
    process that stops sending HIL_SENSOR while it keeps integrating): the daemon's own path.
 4. **Disturbance envelope** (in-process): mass -50 % / +60 %, force impulses, gusts, a motor at 70 %;
    recovered or landed under control, never flipped (tilt < 60 deg) or flown away (< 5 m).
+
+Then the faults on the links and in the processes (bench/faults.py): 5. what each injectable failure
+does in a hover; 6. lockstep over a lossy, duplicating link against the loss-free run of the same
+seed; 7. simulator restarts and fc restarts mid-flight; 8. 16 ground stations against one; 9. the
+two-hour soak (``--soak-hours``).
 """
 from __future__ import annotations
 
@@ -638,10 +643,16 @@ def report(res: dict) -> str:
             for k, w in worst.items()))
         out.append("Flipped: " + str(sum(r["flipped"] for r in res["envelope"])) + "; flew away: "
                    + str(sum(r["flew_away"] for r in res["envelope"])) + f" (of {len(res['envelope'])}).")
+    from bench import faults
+
+    more = faults.report(res)
+    if more:
+        out.append("\n" + more)
     return "\n".join(out)
 
 
 BEGIN, END = "<!-- robust:begin -->", "<!-- robust:end -->"
+ALL_PARTS = ("fuzz", "failsafes", "realtime", "envelope", "injection", "lossy", "restarts", "peers", "soak")
 
 
 def write_doc(path: Path, res: dict) -> None:
@@ -660,7 +671,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.robust", description=__doc__.splitlines()[0])
     ap.add_argument("--packets", type=int, default=100_000, help="hostile datagrams at the flying vehicle")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--only", default="fuzz,failsafes,realtime,envelope")
+    ap.add_argument("--only", default=",".join(ALL_PARTS))
+    ap.add_argument("--soak-hours", type=float, default=2.0, help="soak: simulated hours")
+    ap.add_argument("--lossy-seconds", type=float, default=60.0, help="lossy lockstep: simulated seconds")
     ap.add_argument("--out", default=str(ROOT / "bench" / "robust.json"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "ROBUSTNESS.md"),
                     help="rewrite the generated section of this file from this run (full runs only; '' to skip)")
@@ -677,12 +690,24 @@ def main(argv: list[str] | None = None) -> int:
         res["realtime"] = realtime_sensor_loss()
     if "envelope" in parts:
         res["envelope"] = envelope()
+    from bench import faults  # the faults on the links and in the processes (issue 15)
+
+    if "injection" in parts:
+        res["injection"] = faults.injections()
+    if "lossy" in parts:
+        res["lossy"] = faults.lossy(a.seed, a.lossy_seconds)
+    if "restarts" in parts:
+        res["restarts"] = {"sim": faults.sim_restarts(5, a.seed), "fc": faults.fc_restarts(5)}
+    if "peers" in parts:
+        res["peers"] = faults.peers()
+    if "soak" in parts:
+        res["soak"] = faults.soak(a.soak_hours)
     res["meta"]["wall_s"] = round(time.time() - t0, 1)
     Path(a.out).write_text(json.dumps(res, indent=1, default=str) + "\n")
     print()
     print(report(res))
     print(f"\nwrote {a.out} ({res['meta']['wall_s']} s)")
-    if a.doc and len(parts) == 4:
+    if a.doc and set(parts) == set(ALL_PARTS):
         write_doc(Path(a.doc), res)
         print(f"updated {a.doc}")
     ok = True
@@ -692,6 +717,7 @@ def main(argv: list[str] | None = None) -> int:
         ok &= all(r["reached"] and r["within_bound"] for r in res["failsafes"])
     if "envelope" in res:
         ok &= not any(r["flipped"] or r["flew_away"] or r["outcome"] == "NOT RECOVERED" for r in res["envelope"])
+    ok &= faults.ok(res)
     return 0 if ok else 1
 
 

@@ -62,6 +62,7 @@ NEW_SIM_SILENCE_S = 2.0  # ... or one after this much silence (wall) from a simu
 SIM_LOST_S = 1.0  # wall: no HIL_SENSOR this long -> the GCS link runs on the wall clock, CRITICAL
 LOST_TICK_S = 0.02  # wall: GCS ticks while the simulator is lost (50 Hz)
 HIL_SUMMARY_S = 10.0  # wall: a STATUSTEXT summing up the HIL link's resends / duplicates / late samples
+LOG_FLUSH_S = 0.1  # wall: the flight log's buffer goes to its writer thread at least this often
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
@@ -153,7 +154,8 @@ class Daemon:
         if cfg.log_dir:
             from fc.flightlog import FlightLogger
 
-            self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(),
+            # hand-offs to the writer every LOG_FLUSH_S of wall time: what a killed fc loses of its log
+            self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(), flush_interval_s=LOG_FLUSH_S,
                                        info={"sim": str(cfg.sim), "mode": "lockstep" if self.lockstep else "realtime"})
             store.subscribe(self._log_param)
         try:
