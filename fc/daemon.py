@@ -16,6 +16,14 @@ The fc's clock is the simulator's ``time_usec`` (SPEC 'Clock'): every time the f
 is simulated time. A HIL_SENSOR repeating the last ``time_usec`` (the simulator resending after a
 lost reply) gets the same reply again without a second control step; an older one is ignored.
 
+Faults (SPEC "HIL link faults", docs/SITL.md): a sample more than 1 s older than the last, or one
+after 2 s of silence and a new HEARTBEAT from the simulator (unless it continues the old clock), is
+a new simulation: the stack is reset (disarmed, estimator and controller), a new flight log begins,
+the GCS schedule restarts. With no sample for 1 s of wall time the GCS link runs on the wall clock
+(HEARTBEAT CRITICAL, a STATUSTEXT naming the simulator) until samples return. Counters
+``hil.resends`` / ``hil.dups`` / ``hil.late`` in the stats file, summed up in a STATUSTEXT every
+10 s of wall time while they grow.
+
 ``--realtime``: a fixed-rate timer (``select`` until shortly before the deadline, then a short
 spin) runs one control step per tick on the newest sample received; ticks without a new sample
 are counted and skipped (dt always comes from ``time_usec``), late ticks are measured

@@ -52,12 +52,13 @@ def test_every_registry_parameter_is_described_as_px4_and_qgc_read_it():
     params = doc["parameters"]
     assert [p["name"] for p in params] == [d.name for d in defs]
     for p, d in zip(params, defs):
-        assert p["type"] in QGC_TYPES and p["type"] == "Float"  # no types in the registry yet
+        assert p["type"] in QGC_TYPES and p["type"] == ("Int32" if d.type == "INT32" else "Float")  # as declared
         assert p["min"] == d.min and p["max"] == d.max and p["default"] == d.default
         assert p["min"] <= p["default"] <= p["max"]  # QGC refuses a default outside the range
         assert p["shortDesc"] and len(p["shortDesc"]) <= 70 and not p["shortDesc"][0].islower()
         assert p.get("units", "") == d.unit
-        assert isinstance(p["decimalPlaces"], int) and 1 <= p["decimalPlaces"] <= 6
+        assert isinstance(p["decimalPlaces"], int) and (p["decimalPlaces"] == 0 if d.type == "INT32"
+                                                        else 1 <= p["decimalPlaces"] <= 6)
         assert p["category"] == "Standard" and p["group"]
         if "longDesc" in p:
             assert p["longDesc"].lower().startswith(d.doc[:10].lower())
