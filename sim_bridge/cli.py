@@ -162,6 +162,11 @@ def _main(argv: list[str] | None) -> int:
             open(args.log, "a").close()  # fail now, with one line, rather than after the wait
         except OSError as exc:
             return fail(f"--log {args.log}: {exc.strerror}")
+    if args.stats_file:
+        try:
+            open(args.stats_file, "a").close()
+        except OSError as exc:
+            return fail(f"--stats-file {args.stats_file}: {exc.strerror}")
 
     try:
         link = hil.open_sim_link(ep, args.sysid, args.compid)

@@ -357,7 +357,8 @@ def test_sim_bridge_runs_until_stopped_without_a_duration(procs, tmp_path):
 def test_sim_bridge_link_fault_options_are_checked(procs, tmp_path):
     for args, what in ((["--link-loss", "1.0"], "--link-loss"), (["--link-dup", "-0.1"], "--link-dup"),
                        (["--resend-ms", "0"], "--resend-ms"),
-                       (["--listen", "tcp:127.0.0.1:1", "--link-loss", "0.1"], "UDP")):
+                       (["--listen", "tcp:127.0.0.1:1", "--link-loss", "0.1"], "UDP"),
+                       (["--stats-file", str(tmp_path / "no" / "such" / "dir.json")], "--stats-file")):
         r = subprocess.run([sys.executable, "-m", "sim_bridge.cli", *args], capture_output=True, text=True,
                            timeout=30, cwd=ROOT)
         assert r.returncode == 2 and what in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)

@@ -30,8 +30,17 @@ class FaultyLink:
         self.rx_dropped = 0
         self.rx_duplicated = 0
 
+    _OWN = frozenset(("link", "loss", "dup", "seed", "_rng", "tx_dropped", "tx_duplicated", "rx_dropped",
+                      "rx_duplicated"))
+
     def __getattr__(self, name: str):  # everything not overridden below: the wrapped link's
         return getattr(self.__dict__["link"], name)
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in FaultyLink._OWN:
+            object.__setattr__(self, name, value)
+        else:  # the link's own state (peer_sysid, ...) stays on the link
+            setattr(self.link, name, value)
 
     # -- the faults ----------------------------------------------------------------------------------
     def send_bytes(self, buf: bytes) -> bool:
