@@ -508,8 +508,7 @@ def _peers_run(tmp: Path, n_extra: int, duration: float) -> dict:
             out["served"] = sum(1 for p in peers[1:] if p.seen.get("HEARTBEAT", 0) >= 3 and p.seen.get("ATTITUDE", 0) > 10)
             out["params_complete"] = sum(1 for p in peers if len(p.params) >= 100)
             out["param_count"] = min(len(p.params) for p in peers)
-        v.land()
-        v.wait(lambda: not v.state.armed, 60.0, "landed")
+        out["texts"] = [t for _, _, t in v.state.statustext][-12:]
     finally:
         v.close()
         for p in peers:
