@@ -516,3 +516,26 @@ def test_sixteen_ground_stations_each_served_and_a_silent_one_forgotten(monkeypa
             sk.close()
         home.close()
         h.close()
+
+
+def test_hil_counters_summed_up_in_a_statustext():
+    """Every 10 s of wall time, while the link repeats or loses samples, one STATUSTEXT sums it up
+    (and nothing when nothing happened)."""
+    from fc.airframe import Vehicle
+    from fc.daemon import HIL_SUMMARY_S, Daemon, DaemonConfig
+
+    cfg = DaemonConfig(sim=hil.parse_endpoint(f"udp:127.0.0.1:{free_port()}"),
+                       gcs=[hil.parse_endpoint(f"udp:127.0.0.1:{free_port()}")], quiet=True)
+    d = Daemon(Vehicle(), default_store(), cfg)
+    try:
+        d.commander.events.clear()
+        d._hil_summary(100.0)
+        assert not d.commander.events  # nothing repeated, nothing said
+        d.duplicates, d.stale = 7, 2
+        d._hil_summary(100.0 + HIL_SUMMARY_S)
+        texts = [t for _, t in d.commander.events]
+        assert texts == [f"HIL link: 7 repeated samples answered again, 2 late ones ignored in {HIL_SUMMARY_S:g} s"]
+        d._hil_summary(100.0 + 2 * HIL_SUMMARY_S)
+        assert len(d.commander.events) == 1  # no change since: no second text
+    finally:
+        d._close_io()
