@@ -26,6 +26,8 @@ PLAUSIBLE_POS_M = 1.0e5  # |x|, |y|, |z| beyond this is garbage, not a far targe
 PLAUSIBLE_VEL_MS = 1.0e3
 PLAUSIBLE_YAW_RAD = 100.0
 BELOW_HOME_M = 2.0  # targets at most this far below home (NED z <= home.z + BELOW_HOME_M)
+CLAMP_MARGIN_M = 0.3  # an offboard setpoint beyond a limit is held this far inside it (hovering at
+# the limit itself would breach it at every noise crossing: a geofence warning each time)
 
 _isfinite = math.isfinite
 
@@ -122,13 +124,13 @@ class Envelope:
             d = math.hypot(dx, dy)
             lim = self.max_hor
             if d > lim:
-                k = lim / d
+                k = max(0.0, lim - min(CLAMP_MARGIN_M, 0.5 * lim)) / d
                 x, y = hx + dx * k, hy + dy * k
                 what.append(f"{_fmt(d)} m from home to GF_MAX_HOR_DIST {_fmt(lim)} m")
         if z == z:
             alt = hz - z
             if alt > self.max_ver:
-                z = hz - self.max_ver
+                z = hz - (self.max_ver - min(CLAMP_MARGIN_M, 0.5 * self.max_ver))
                 what.append(f"altitude {_fmt(alt)} m to GF_MAX_VER_DIST {_fmt(self.max_ver)} m")
             elif alt < -BELOW_HOME_M:
                 z = hz + BELOW_HOME_M

@@ -172,10 +172,13 @@ class ControllerStatus:
     ty: float = 0.0
     tz: float = 0.0
     mass_hat: float = NAN  # kg: the controller's mass estimate (the nominal mass without estimator)
+    hover_thrust_n: float = NAN  # N: the collective that holds a level hover, as the controller reckons it
     has_mass_estimate: bool = False  # the controller estimates the mass (ASMC) or assumes it (PID)
     saturated: bool = False  # the mixer cut something
     thrust_cut: bool = False  # the mixer cut the collective
     flying: bool = False  # armed and the controller in the loop (not idling on the ground)
+    rest_x: float = NAN  # m local NED: where the horizontal reference comes to rest braking now
+    rest_y: float = NAN  # (NaN while not flying); the commander's HOLD / LAND / RTL stop point
 
 
 @dataclass(slots=True)

@@ -22,8 +22,9 @@ Besides the step (docs/ROBUSTNESS.md, "Faults on the links and in the processes"
 * **at rest before the estimate is trusted** (:class:`RestDetector`): after a start or a new
   simulation, until the estimator has converged on samples of a vehicle at rest, a vehicle that
   moves (an fc restarted under a vehicle in the air: it falls once the new fc answers with its
-  motors off) restarts the estimator's alignment when it comes to rest. Without it the baro zero
-  and the GPS origin were taken in the air and the vehicle on the ground read z = +3 m.
+  motors off) holds the estimator unaligned (so it can neither converge nor arm) and restarts its
+  alignment when it comes to rest. Without it the baro zero and the GPS origin were taken in the
+  air and the vehicle on the ground read z = +3 m.
 
 The three share one flag, so the common step costs one attribute test more than the bare step.
 """
@@ -140,8 +141,9 @@ class FlightStack:
         return cmd
 
     def _settle(self, sample: SensorSample) -> None:
-        """Before the estimate is trusted: a vehicle that starts or stops moving while disarmed
-        restarts the estimator's alignment (it must align on samples taken at rest)."""
+        """Before the estimate is trusted: while a disarmed vehicle moves the estimator is held
+        unaligned, and its alignment restarts when it comes to rest (it must align, and converge,
+        on samples taken at rest)."""
         t = sample.time_us
         dt = (t - self._last_t) * 1e-6 if self._last_t >= 0 else 0.0
         self._last_t = t
@@ -149,7 +151,9 @@ class FlightStack:
             dt = 0.002
         was = self.rest.moving
         moving = self.rest.update(sample, dt)
-        if moving != was and not self.commander.armed:
+        if self.commander.armed:
+            return
+        if moving != was:
             self.estimator_resets += 1
             self.core.reset_estimator()
             self.commander.estimator_reset("vehicle moving before the estimator converged")
@@ -158,6 +162,8 @@ class FlightStack:
             else:
                 self.commander.event(SEV_WARNING, "Vehicle moving before the estimator converged: "
                                                   "waiting for it to come to rest")
+        elif moving:  # held unaligned while it moves: it never converges (nor arms) on a moving vehicle
+            self.core.reset_estimator()
 
     def gps(self, fix: GpsSample) -> None:
         inj = self.failures

@@ -6,8 +6,11 @@ The flight is scripted by the scenario's ``[[setpoint]]`` list, flown as a groun
 offboard through the commander (:class:`OffboardScript`, what `make demo` does over MAVLink): at the
 first setpoint's time (or as soon as the vehicle is armable, if later) it streams position
 setpoints at 20 Hz (MAVSDK's rate), switches to OFFBOARD and arms; the commander takes off when
-the setpoint is above the vehicle. GPS fixes reach the fc before the sample of the same time,
-as sim-bridge sends them.
+the setpoint is above the vehicle. A first setpoint with ``takeoff = true`` is flown as a
+ground station's take-off instead (NAV_TAKEOFF to its altitude, the navigator's MPC_TKO_SPEED
+climb), and the setpoints after it in OFFBOARD again. GPS fixes reach the fc before the sample of
+the same time, as sim-bridge sends them. Everything the commander does, failsafes included, is
+part of the flight (``Trace.failsafes``).
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fc.airframe import Vehicle
-from fc.control import CONTROLLER_IDS as CONTROLLERS
+from fc.control import CONTROLLERS, controller_params  # noqa: F401 - CONTROLLERS: the names, re-exported
 from fc.flightlog import TraceRecorder
 from fc.modes import ACCEPTED, MODES
 from fc.params import ParamStore
@@ -46,6 +49,7 @@ class Trace:
     truth: dict = field(default_factory=dict)
     steps: int = 0
     wall_s: float = 0.0
+    failsafes: list = field(default_factory=list)  # (t_s, name) of every failsafe that fired
 
     @property
     def steps_per_s(self) -> float:
@@ -77,21 +81,31 @@ class OffboardScript:
         c = self.c
         if not self.started and not c.armable:
             return  # wait until the vehicle can arm (setpoints then start at once)
+        s = sps[k]
+        if s.takeoff:  # a ground station's take-off (NAV_TAKEOFF, p7 AMSL), then armed
+            if not self.started and c.home is not None:
+                if c.takeoff(c.home.alt + (c.home.z - s.z), now_us)[0] == ACCEPTED and c.arm(now_us)[0] == ACCEPTED:
+                    self.started = True
+            return
         if changed or now_us >= self.next_us:
-            s = sps[k]
             yaw = s.yaw_rad
             c.offboard_setpoint(now_us, FRAME_LOCAL_NED, POS_YAW_MASK if yaw == yaw else POS_MASK,
                                 s.x, s.y, s.z, 0.0, 0.0, 0.0, yaw, 0.0)
             self.next_us = now_us + SETPOINT_PERIOD_US
+        main, sub = MODES["OFFBOARD"]
         if not self.started:
-            main, sub = MODES["OFFBOARD"]
             if c.set_mode(main, sub, now_us)[0] == ACCEPTED and c.arm(now_us)[0] == ACCEPTED:
                 self.started = True
+        elif changed and not c.is_mode("OFFBOARD"):  # after a take-off setpoint
+            c.set_mode(main, sub, now_us)
 
 
 def make_store(scenario: Scenario, controller: str, overrides: dict | None = None) -> ParamStore:
+    """The fc's parameters for a flight: the controller's preset (fc.control.CONTROLLERS), the
+    scenario's mass guess, then ``overrides``."""
     store = default_store()
-    store.set("FC_CTRL", CONTROLLERS[controller])
+    for k, v in controller_params(controller).items():
+        store.set(k, v)
     if scenario.fc.mass_guess is not None:
         store.set("ASMC_M0", scenario.fc.mass_guess)
     for k, v in (overrides or {}).items():
@@ -102,12 +116,13 @@ def make_store(scenario: Scenario, controller: str, overrides: dict | None = Non
 def run(scenario: Scenario, controller: str | None = None, duration_s: float | None = None,
         record: bool = True, believed: Vehicle | None = None, params: dict | None = None,
         name: str = "") -> Trace:
-    """Fly one scenario in-process. ``believed`` is the vehicle model the fc uses (default:
-    Table I with the scenario's geometry: the fc knows its frame, not its true mass)."""
+    """Fly one scenario in-process. ``believed`` is the vehicle model the fc uses (default: the
+    scenario's ``[fc.airframe]``, else Table I with the scenario's geometry: the fc knows its
+    frame, not its true mass)."""
     controller = controller or scenario.fc.controller or "asmc"
     world = World(scenario)
     store = make_store(scenario, controller, params)
-    vehicle = believed or Vehicle(geometry=scenario.vehicle.geometry)
+    vehicle = believed or scenario.fc.airframe or Vehicle(geometry=scenario.vehicle.geometry)
     stack = FlightStack(vehicle, store, clock=lambda: world.time_us * 1e-6)
     core, c = stack.core, stack.commander
     pilot = OffboardScript(c, scenario.setpoints)
@@ -127,7 +142,8 @@ def run(scenario: Scenario, controller: str | None = None, duration_s: float | N
         pilot.update(sample.time_us)
         sample = world.step(cmd.u, cmd.gripper)
     wall = time.perf_counter() - t0
-    tr = Trace(scenario=name, controller=controller, steps=n_steps, wall_s=wall)
+    fired = [(r["t_us"] * 1e-6, r["name"]) for r in c.fs.history]
+    tr = Trace(scenario=name, controller=controller, steps=n_steps, wall_s=wall, failsafes=fired)
     if record and rec.rows:
         tr.fc = rec.to_dict()
         b = np.asarray(truth_rows, dtype=float)
@@ -145,7 +161,8 @@ def core_steps_per_s(scenario: Scenario, duration_s: float = 20.0, controller: s
     from fc.messages import ControlMode, Setpoint
 
     world = World(scenario)
-    core = FlightCore(Vehicle(geometry=scenario.vehicle.geometry), make_store(scenario, controller))
+    core = FlightCore(scenario.fc.airframe or Vehicle(geometry=scenario.vehicle.geometry),
+                      make_store(scenario, controller))
     mode = ControlMode()
     sps = sorted(scenario.setpoints, key=lambda s: s.t)
     sp = Setpoint(idle=True)

@@ -204,10 +204,12 @@ class GcsClient:
         return m
 
     def command_long(self, command: int, *params: float, timeout: float = 2.0, retries: int = 3):
-        """COMMAND_LONG to (1, 1); returns its COMMAND_ACK (retried like MAVSDK) or None."""
+        """COMMAND_LONG to the vehicle whose HEARTBEAT was seen (else (1, 1)); returns its
+        COMMAND_ACK (retried like MAVSDK) or None."""
         p = list(params) + [0.0] * (7 - len(params))
+        sysid = self.conn.target_system or 1
         for attempt in range(retries):
-            self.mav.command_long_send(1, 1, command, attempt, *p)
+            self.mav.command_long_send(sysid, 1, command, attempt, *p)
             ack = self.recv_match("COMMAND_ACK", timeout / retries, lambda m: m.command == command)
             if ack is not None:
                 return ack

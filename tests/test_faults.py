@@ -133,7 +133,7 @@ def test_new_simulation_resets_the_stack_and_keeps_parameters_and_mission():
     r.store.set("MIS_TAKEOFF_ALT", 2.5)
     item = M.MissionItem(seq=0, frame=3, command=M.NAV_WAYPOINT, x=int(47.3977e7), y=int(8.5456e7), z=2.0)
     r.c.replace_mission([item])
-    r.take_off(1.0)
+    r.take_off(2.5)
     m_flight = r.core.mass_hat
     assert r.c.armed and r.c.in_air
     r.stack.new_simulation("new simulation (test)")
@@ -146,8 +146,8 @@ def test_new_simulation_resets_the_stack_and_keeps_parameters_and_mission():
     r.sample = r.world.first_sample()
     assert r.run(20.0, lambda: r.c.armable) and abs(r.core.est.z) < 0.05
     assert r.core.mass_hat != m_flight or r.core.mass_hat == r.store.get("ASMC_M0")  # the initial guess again
-    r.take_off(1.0)
-    assert abs(r.alt - 1.0) < 0.1
+    r.take_off(2.5)
+    assert abs(r.alt - 2.5) < 0.1  # (MIS_TAKEOFF_ALT, kept: a take-off goes at least that high)
 
 
 def test_fc_started_on_a_vehicle_in_the_air_aligns_once_it_is_at_rest():
@@ -163,6 +163,8 @@ def test_fc_started_on_a_vehicle_in_the_air_aligns_once_it_is_at_rest():
     # a new fc process: a new stack on the same world, from the next sample on
     r.stack = FlightStack(r.vehicle, default_store(), clock=lambda: r.world.time_us * 1e-6)
     r.core, r.c = r.stack.core, r.stack.commander
+    r.run(0.6)  # falling (the new fc is disarmed): no converged estimate, arming refused
+    assert r.alt > 0.5 and not r.core.est.converged and r.c.arm(r.c.now_us)[0] == DENIED
     assert r.run(20.0, lambda: r.c.armable), r.texts()
     assert r.alt < 0.05  # it fell and lies on the ground
     e = r.core.est
@@ -428,7 +430,9 @@ def test_inject_failure_refusals_with_pymavlink(sitl):
     ack = c.command_long(420, GPS, OFF, 0)
     assert ack is not None and ack.result == DENIED
     assert _wait_text(c, "Failure injection denied: disabled (SYS_FAILURE_EN is 0)", 2.0), c.statustext
-    c.mav.param_set_send(1, 1, b"SYS_FAILURE_EN", 1.0, 9)
+    from fc.links.gcs.params import int32_as_float
+
+    c.mav.param_set_send(1, 1, b"SYS_FAILURE_EN", int32_as_float(1), 6)  # INT32, PX4's bytewise encoding
     c.recv_match("PARAM_VALUE", 3.0, lambda m: m.param_id.rstrip("\x00") == "SYS_FAILURE_EN")
     ack = c.command_long(420, GYRO, OFF, 3)
     assert ack is not None and ack.result == DENIED and _wait_text(c, "no gyro 3", 2.0), c.statustext[-3:]

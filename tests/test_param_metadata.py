@@ -52,7 +52,7 @@ def test_every_registry_parameter_is_described_as_px4_and_qgc_read_it():
     params = doc["parameters"]
     assert [p["name"] for p in params] == [d.name for d in defs]
     for p, d in zip(params, defs):
-        assert p["type"] in QGC_TYPES and p["type"] == ("Int32" if d.type == "INT32" else "Float")  # as declared
+        assert p["type"] in QGC_TYPES and p["type"] == {"FLOAT": "Float", "INT32": "Int32"}[d.type]
         assert p["min"] == d.min and p["max"] == d.max and p["default"] == d.default
         assert p["min"] <= p["default"] <= p["max"]  # QGC refuses a default outside the range
         assert p["shortDesc"] and len(p["shortDesc"]) <= 70 and not p["shortDesc"][0].islower()

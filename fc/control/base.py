@@ -21,6 +21,7 @@ class MixerFeedback:
     rp_cut: bool = False  # roll / pitch torque was scaled down
     yaw_cut: bool = False  # yaw torque was scaled down
     omega_bar: float = 0.0  # sum s_i w_i of the commanded rotor speeds, rad/s (eq. 8, gyroscopic term)
+    achieved: Wrench | None = None  # the wrench the motors are asked to produce (None: not bound yet)
 
 
 class Controller(Protocol):
@@ -43,6 +44,11 @@ class Controller(Protocol):
     @property
     def mass_hat(self) -> float:
         """kg: the controller's mass estimate, or the mass it assumes."""
+
+    @property
+    def hover_thrust_n(self) -> float:
+        """N: the collective that holds a level hover (the ASMC: m_hat g less an identified additive
+        force; PX4's cascade: its hover thrust, estimated or not)."""
 
     def reset(self, est: StateEstimate | None = None, keep_mass: bool = False,
               thrust: float | None = None) -> None: ...

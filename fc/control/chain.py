@@ -13,7 +13,7 @@ otherwise every host would have to repeat:
   controller starts from the current state with the old controller's thrust);
 * ``adapt_enabled`` of the controller follows the ``adapt`` argument (the commander's land detector).
 
-Controllers are built from :data:`CONTROLLERS` (FC_CTRL value -> name, factory) and used only
+Controllers are built from :data:`CONTROL_LAWS` (FC_CTRL value -> name, factory) and used only
 through :class:`fc.control.base.Controller`: the chain never asks which one it has.
 """
 from __future__ import annotations
@@ -36,13 +36,13 @@ PARAMS = [
     ParamDef("MOT_SPIN_ARM", 0.1, 0.0, 0.3, "", "motor command while armed on the ground (idle), 0..1"),
 ]
 
-# FC_CTRL value -> (name, factory(vehicle, store)); the bench, the in-process runner and campaigns
-# name controllers by these names
-CONTROLLERS: dict[int, tuple[str, Callable[..., Controller]]] = {
+# FC_CTRL value -> (name, factory(vehicle, store)): the two laws. The controllers the bench, the
+# in-process runner and campaigns name (asmc, asmc_paper, pid, px4_hte) are parameter presets of
+# these (fc.control.CONTROLLERS): the paper's configuration reaches into the observer too.
+CONTROL_LAWS: dict[int, tuple[str, Callable[..., Controller]]] = {
     0: ("asmc", AsmcController),
     1: ("pid", PidController),
 }
-CONTROLLER_IDS = {name: k for k, (name, _) in CONTROLLERS.items()}
 
 
 class ControlChain:
@@ -65,11 +65,11 @@ class ControlChain:
     def _controller(self, value: float) -> Controller:
         """The controller of FC_CTRL ``value``, built on first use (unknown values: the ASMC)."""
         k = int(value)
-        if k not in CONTROLLERS:
+        if k not in CONTROL_LAWS:
             k = 0
         c = self._built.get(k)
         if c is None:
-            c = self._built[k] = CONTROLLERS[k][1](self.vehicle, self.store)
+            c = self._built[k] = CONTROL_LAWS[k][1](self.vehicle, self.store)
             c.feedback = self.mixer
         return c
 

@@ -133,6 +133,16 @@ class ReferenceGenerator(Tunable):
         self._k_z = min(self.wn_z, H_MAX / dt)
         self._k_yaw = min(self.wn_yaw, H_MAX / dt)
 
+    def rest_point_xy(self) -> tuple[float, float]:
+        """Where the horizontal reference comes to rest if its target were put there now (local
+        NED, m): the carrot braking at MPC_ACC_HOR from its velocity, c + v_c |v_c| / (2 a) (the
+        filter follows the carrot without overshoot). NaN before the reference runs."""
+        if not self._running:
+            return math.nan, math.nan
+        vx, vy = self._cvx, self._cvy
+        k = math.hypot(vx, vy) / (2.0 * self.a_xy)
+        return self._cx + vx * k, self._cy + vy * k
+
     # -------------------------------------------------------------------------------------
     def reset(self, est: StateEstimate | None = None) -> Reference:
         """Start the reference at the current state (position, velocity, heading, zero accel)."""
@@ -309,6 +319,8 @@ class ReferenceGenerator(Tunable):
         # lead for the feed-forward, rate limited like the carrot velocity
         lx = self._lx
         ly = self._ly
+        lx0 = lx
+        ly0 = ly
         if lx != ffx:
             d1 = ffx - lx
             lx += adt if d1 > adt else (-adt if d1 < -adt else d1)
@@ -324,12 +336,14 @@ class ReferenceGenerator(Tunable):
         k2 = 2.0 * k
         x = self._x
         vx = self._vx
-        ax = kk * (cx + lead * lx - x) - k2 * vx
+        # the lead (2/wn) v_ff + (1/wn^2) dv_ff/dt is the filter's inverse on the feed-forward: a
+        # smooth streamed trajectory (position, velocity) is tracked exactly, without lag or overshoot
+        ax = kk * (cx + lead * lx - x) - k2 * vx + (lx - lx0) / dt
         vx += ax * dt
         x += vx * dt
         y = self._y
         vy = self._vy
-        ay = kk * (cy + lead * ly - y) - k2 * vy
+        ay = kk * (cy + lead * ly - y) - k2 * vy + (ly - ly0) / dt
         vy += ay * dt
         y += vy * dt
         # settled? (no command, carrot at rest, filter converged): snap and skip from now on
@@ -402,6 +416,7 @@ class ReferenceGenerator(Tunable):
         self._cz = cz
         self._cvz = cvz
         lz = self._lz
+        lz0 = lz
         if lz != ffz:
             d1 = ffz - lz
             lz += hi if d1 > hi else (lo if d1 < lo else d1)
@@ -409,7 +424,7 @@ class ReferenceGenerator(Tunable):
         k = self._k_z
         z = self._z
         vz = self._vz
-        az = k * k * (cz + (2.0 / k) * lz - z) - 2.0 * k * vz
+        az = k * k * (cz + (2.0 / k) * lz - z) - 2.0 * k * vz + (lz - lz0) / dt
         vz += az * dt
         z += vz * dt
         if (cvz == 0.0 and lz == 0.0 and fvz == 0.0 and (not pz or cz == sz)
@@ -470,6 +485,7 @@ class ReferenceGenerator(Tunable):
         else:
             cpsi += st
         lr = self._lr
+        lr0 = lr
         if lr != ffr:
             d1 = ffr - lr
             lr += adt if d1 > adt else (-adt if d1 < -adt else d1)
@@ -477,7 +493,7 @@ class ReferenceGenerator(Tunable):
         k = self._k_yaw
         psi = self._psi
         r = self._r
-        racc = k * k * (cpsi + (2.0 / k) * lr - psi) - 2.0 * k * r
+        racc = k * k * (cpsi + (2.0 / k) * lr - psi) - 2.0 * k * r + (lr - lr0) / dt
         r += racc * dt
         psi += r * dt
         if psi > 3.0 * math.pi or psi < -3.0 * math.pi:  # re-base the yaw states together

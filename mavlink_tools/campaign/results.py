@@ -23,7 +23,7 @@ from pathlib import Path
 from mavlink_tools.campaign.flight import DETAIL_COLUMNS
 
 _INT_DETAILS = {"steps", "worker"}
-_STR_DETAILS = {"failure", "failsafes", "error"}
+_STR_DETAILS = {"failure", "failsafe_names", "not_reached", "error"}
 
 
 class ResumeError(ValueError):

@@ -36,7 +36,7 @@ from fc.messages import ControllerStatus, EstimatorStatus, GpsSample, StateEstim
 from fc.modes import SEV_INFO, SEV_WARNING
 
 from .commands import Commands
-from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink
+from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink, link_config
 from .mission import MissionProtocol
 from .params import ParamProtocol
 from .services import Services
@@ -78,10 +78,13 @@ class GcsServer:
     SYS_STATUS.errors_comm.
     """
 
-    def __init__(self, endpoints, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
+    def __init__(self, links, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
                  bind_host: str = "127.0.0.1", on_text: Callable[[int, str], None] | None = None,
                  comm_errors: Callable[[], int] | None = None,
                  inject_failure: Callable[[float, float, float], tuple[int, str]] | None = None):
+        """``links``: LinkConfig (fc.links.gcs.link) or endpoints to send to, each then on an
+        ephemeral port of ``bind_host``; ``inject_failure``: MAV_CMD_INJECT_FAILURE's handler
+        (fc.stack.FlightStack.inject_failure; None: UNSUPPORTED)."""
         self.commander = commander
         self.inject_failure = inject_failure  # MAV_CMD_INJECT_FAILURE (fc.stack.FlightStack.inject_failure)
         self.store = store
@@ -92,9 +95,8 @@ class GcsServer:
         self._comm_errors = comm_errors
         self.links: list[GcsLink] = []
         try:
-            for i, ep in enumerate(endpoints):
-                sg = ep.signing if isinstance(ep, SG.SignedEndpoint) else None
-                self.links.append(GcsLink(ep, sysid, compid, bind_host, i, sg))
+            for i, ep in enumerate(links):
+                self.links.append(GcsLink(link_config(ep, bind_host), sysid, compid, i))
         except BaseException:
             self.close()
             raise
@@ -219,6 +221,8 @@ class GcsServer:
                 if pc() > end:
                     count = POLL_MAX_DATAGRAMS
         self.flush()
+        if self.params.busy:
+            self.params.pump()
         return n
 
     def rx_error(self, kind: str, addr=None, detail: str = "") -> None:
@@ -337,6 +341,8 @@ class GcsServer:
         self._last_tick_us = now_us
         self.now_us = now_us
         self.flush()
+        if self.params.busy:
+            self.params.pump()
         nxt = self._next_stream_us
         if nxt is None or now_us >= nxt:  # O(1) per call while no stream is due
             if nxt is None:  # the intervals changed (or first tick): rebuild each link's schedule
