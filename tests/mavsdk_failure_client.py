@@ -5,13 +5,14 @@ and prints one JSON line: {"ok": bool, "cases": [...], "texts": [...]}.
 
     python tests/mavsdk_failure_client.py PORT JOB
 
-JOBs (each case: arm, take off, inject in the hover, wait until the vehicle is disarmed on the
-ground, clear the failure with OK):
+JOBs (each but ``disabled`` first sets SYS_FAILURE_EN to 1 with MAVSDK's set_param_int, as PX4's
+examples do; each case: arm, take off, inject in the hover, wait until the vehicle is disarmed on
+the ground, clear the failure with OK):
   imu       gyro OFF, accel OFF (IMU unusable: blind landing), gyro + accel STUCK (IMU frozen)
   nav       baro OFF (altitude lost: LAND), GPS OFF (position lost: LAND)
   ground    mag OFF on the ground (arming refused, mag unhealthy), then OK and an arming that
             works; motor 1 OFF while armed on the ground, then OK; an unsupported pair
-  disabled  an injection with SYS_FAILURE_EN 0 (refused)
+  disabled  an injection with SYS_FAILURE_EN 0 (MAVSDK refuses it itself: DISABLED)
 """
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ async def main(port: int, job: str) -> dict:
     system = await mavsdk.first_autopilot(20.0)
     if system is None:
         return {"ok": False, "error": "no autopilot"}
-    action, tel, failure = ActionAsync(system), TelemetryAsync(system), FailureAsync(system)
+    action, tel = ActionAsync(system), TelemetryAsync(system)
+    failure = None  # (made once SYS_FAILURE_EN is set: the plugin reads it when it is made)
     texts: list[str] = []
     state = {"armed": False, "in_air": False, "rel_alt": 0.0}
 
@@ -114,6 +116,14 @@ async def main(port: int, job: str) -> dict:
     cases = []
     try:
         await _first(tel.subscribe_health_all_ok(), lambda ok: ok, 30.0, "health all ok")
+        if job != "disabled":  # as PX4's examples do: enable failure injection, an INT32 parameter
+            from mavsdk.asyncio.plugins.param import ParamAsync
+
+            param = ParamAsync(system)
+            await param.set_param_int("SYS_FAILURE_EN", 1)
+            if await param.get_param_int("SYS_FAILURE_EN") != 1:
+                return {"ok": False, "error": "SYS_FAILURE_EN did not read back as 1"}
+        failure = FailureAsync(system)
         if job == "imu":
             cases.append(await case("gyro off", [(FailureUnit.SENSOR_GYRO, FailureType.OFF)], "Sensor data unusable"))
             cases.append(await case("accel off", [(FailureUnit.SENSOR_ACCEL, FailureType.OFF)], "Sensor data unusable"))

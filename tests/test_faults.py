@@ -367,7 +367,7 @@ def test_sim_bridge_link_fault_options_are_checked(procs, tmp_path):
 
 
 # -- failure injection through MAVSDK (docs/ROBUSTNESS.md, "Failure injection") ----------------------
-def _mavsdk(job: str, procs, tmp_path, fc_args=("--param", "SYS_FAILURE_EN=1"), timeout: float = 120.0):
+def _mavsdk(job: str, procs, tmp_path, fc_args=(), timeout: float = 120.0):
     hil_port, gcs_port = free_port(), free_port()
     ep = f"udp:127.0.0.1:{hil_port}"
     csv = tmp_path / f"truth-{job}.csv"
@@ -419,9 +419,10 @@ def test_mavsdk_failure_injection_on_the_ground(procs, tmp_path):
 
 
 def test_failure_injection_disabled_by_default_is_refused(procs, tmp_path):
-    out, _ = _mavsdk("disabled", procs, tmp_path, fc_args=())
-    # MAVSDK refuses by itself once it can read SYS_FAILURE_EN as an INT32 (DISABLED), else the fc does
-    assert out["cases"][0]["inject"][0] in ("DENIED", "DISABLED"), out
+    out, _ = _mavsdk("disabled", procs, tmp_path)
+    # MAVSDK refuses by itself when its read of SYS_FAILURE_EN (INT32) is back in time (DISABLED),
+    # else it sends the command and the fc refuses it (DENIED; tested exactly with pymavlink below)
+    assert out["cases"][0]["inject"][0] in ("DISABLED", "DENIED"), out
 
 
 def test_inject_failure_refusals_with_pymavlink(sitl):
