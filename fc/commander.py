@@ -196,6 +196,7 @@ class Commander:
         self._last_gcs_hb_wall: float | None = None
         self.env = Envelope(store)
         self.fs = Failsafes(store)
+        self.battery = None  # fc.battery.BatteryStatus, set by the host (FlightStack): low-battery failsafe
         self.refused = 0  # commands / setpoints refused for their values (SYS_STATUS errors_count2)
         self._said: dict[str, int] = {}  # rate limit of repeated refusal texts (key -> sim time us)
         self._deny_bucket = TokenBucket(DENY_TEXTS_PER_S, DENY_TEXTS_PER_S)  # wall clock
@@ -1185,6 +1186,14 @@ class Commander:
         if not self.in_air:
             return
         fs = self.fs
+        b = self.battery  # low battery: COM_LOW_BAT_ACT, once per warning level (fc/failsafe.py)
+        if b is not None and b.warning > fs.bat_warning:
+            sev, text, action = fs.battery_step(b.warning, int(self.store.get("COM_LOW_BAT_ACT")), b.remaining,
+                                                now_us, self.clock())
+            landing = self._is("LAND") or (self._is("RTL") and self.return_.landing)
+            self.event(sev, text + (" (already landing)" if action and landing else ""))
+            if action and not landing and (action == "LAND" or self.rtl()[0] != ACCEPTED):
+                self.land()
         # data-link loss, on the WALL clock (ground stations live in real time)
         if self._last_gcs_hb_wall is not None and not self._dl_lost \
                 and (act := int(round(self.store.get("NAV_DLL_ACT")))):

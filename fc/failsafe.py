@@ -16,6 +16,7 @@ CRITICAL) when it triggers, and ends in a safe state within a bounded time:
 | estimator divergence | altitude observer in recovery mode for COM_EST_ZREC_T (leaky), 3 recoveries in 10 s, or its low-passed innovation > COM_EST_ALT_ERR for 1 s | LAND |
 | mass estimate pinned | m_hat at ASMC_M_MIN or ASMC_M_MAX for COM_MHAT_BND_T | LAND |
 | low thrust margin | collective saturated for COM_THR_SAT_T (leaky) | no climb until disarmed, LAND |
+| battery low / critical / emergency | the simulated battery's warning (fc/battery.py: BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR) rises | COM_LOW_BAT_ACT, PX4's values (:func:`battery_action`): a STATUSTEXT, RTL or LAND |
 
 The **blind landing** flies without the state estimate: the collective is open loop, a fraction of
 the last learnt hover thrust ``m_hat g``; the torques hold the attitude level from the gyro and the
@@ -39,9 +40,31 @@ ALT_ERR_HOLD_S = 1.0  # the innovation must exceed COM_EST_ALT_ERR this long
 FRZ_MIN_ALT_M = 0.3  # frozen-sample detection only this high above home (see imu_step)
 COAST_AFTER_S = 0.02  # --realtime: a gap this long -> dead-reckoned attitude hold until the samples return
 ZREC_COUNT, ZREC_WINDOW_S = 3, 10.0  # this many altitude-observer recoveries within the window: diverged
+# COM_LOW_BAT_ACT (PX4's LowBatteryAction, commander/failsafe/failsafe.h)
+LOW_BAT_WARN, LOW_BAT_RETURN, LOW_BAT_LAND, LOW_BAT_RETURN_OR_LAND = 0, 1, 2, 3
+BAT_LOW, BAT_CRITICAL, BAT_EMERGENCY = 1, 2, 3  # fc.battery.WARNING_* (PX4's battery_status.warning)
+_SEV_EMERGENCY, _SEV_CRITICAL, _SEV_WARNING = 0, 2, 4  # MAV_SEVERITY
 ACC_LIM = 160.0  # the estimator's plausibility limits (fc.estimation.estimator)
 GYRO_LIM = 35.0
 FIELDS_ACCEL, FIELDS_GYRO = 0b111, 0b111000
+
+
+def battery_action(act: int, warning: int) -> str:
+    """PX4's ``Failsafe::fromBatteryWarningActParam``: what COM_LOW_BAT_ACT ``act`` does at battery
+    ``warning`` -- '' (a warning only), 'RTL' or 'LAND'. LOW only warns; CRITICAL: 1 (Return,
+    deprecated in PX4 but honoured) and 3 (Return or Land) return, 2 lands; EMERGENCY: 1 returns, 2 and
+    3 land; 0 (and anything else) only warns."""
+    if warning == BAT_CRITICAL:
+        return {LOW_BAT_RETURN: "RTL", LOW_BAT_RETURN_OR_LAND: "RTL", LOW_BAT_LAND: "LAND"}.get(act, "")
+    if warning >= BAT_EMERGENCY:
+        return {LOW_BAT_RETURN: "RTL", LOW_BAT_RETURN_OR_LAND: "LAND", LOW_BAT_LAND: "LAND"}.get(act, "")
+    return ""
+
+
+# PX4's texts for each level (commander failsafe events), and MAV_SEVERITY as PX4 logs them
+_BAT_TEXT = {BAT_LOW: ("Low battery level", _SEV_WARNING, "return advised"),
+             BAT_CRITICAL: ("Critical battery level", _SEV_CRITICAL, "land now"),
+             BAT_EMERGENCY: ("Emergency battery level", _SEV_EMERGENCY, "land immediately")}
 
 
 class BlindLanding:
@@ -188,6 +211,7 @@ class Failsafes:
         self._rec_n: int | None = None  # estimator.z_recoveries seen (entries of the recovery mode)
         self._rec_times: list[float] = []
         self._t = 0.0
+        self.bat_warning = 0  # the battery warning level already acted on (PX4: above the one at arming)
 
     def p(self, name: str) -> float:
         return self.store.get(name)
@@ -204,6 +228,23 @@ class Failsafes:
             if r["safe_t_us"] is None:
                 r["safe_t_us"] = now_us
                 r["safe_wall"] = wall
+
+    def battery_step(self, warning: int, act: int, remaining: float, now_us: int, wall: float
+                     ) -> tuple[int, str, str]:
+        """The battery's warning rose to ``warning`` (PX4 acts once per level, on the way up):
+        (MAV_SEVERITY, STATUSTEXT, action '' / 'RTL' / 'LAND') for COM_LOW_BAT_ACT ``act``;
+        ``remaining`` is the charge (0..1) for the text. An action opens a failsafe record."""
+        level = max(BAT_LOW, min(BAT_EMERGENCY, int(warning)))
+        self.bat_warning = level
+        what, sev, advice = _BAT_TEXT[level]
+        action = battery_action(act, level)
+        pct = f" ({remaining * 100.0:.0f} %)" if remaining == remaining else ""
+        if not action:
+            return sev, f"{what}{pct}, {advice}", ""
+        name = ("battery_low", "battery_critical", "battery_emergency")[level - 1]
+        self.note(name, now_us, wall, action)
+        self.active = self.active or name
+        return sev, f"{what}{pct}: {action}", action
 
     # -- per-step detectors (in the air; the hot path) -------------------------------------------
     def imu_step(self, s, dt: float, clearly_airborne: bool = True) -> str:

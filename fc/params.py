@@ -126,5 +126,17 @@ class ParamStore:
     def subscribe(self, cb: Listener) -> None:
         self._listeners.append(cb)
 
+    def unsubscribe(self, cb: Listener) -> None:
+        """Remove a listener added with :meth:`subscribe` (nothing if it is not there)."""
+        try:
+            self._listeners.remove(cb)
+        except ValueError:
+            pass
+
+    def listeners(self) -> tuple[Listener, ...]:
+        """The listeners, in the order they are called (a host that rebuilds the modules it
+        built drops theirs: fc.stack.FlightStack.restart)."""
+        return tuple(self._listeners)
+
     def as_dict(self) -> dict[str, float]:
         return dict(self._values)
