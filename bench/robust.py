@@ -114,7 +114,7 @@ def sitl_fuzz(n: int, seed: int) -> dict:
     time.sleep(0.3)
     fc = _spawn(["fc.cli", "--sitl", "--sim", ep, "--gcs", f"udp:127.0.0.1:{gcs_port}",
                  "--gcs", f"udp:127.0.0.1:{gcs2_port}", "--signing-key", str(keyfile),
-                 "--stats-file", str(stats), "--quiet"], fc_log)
+                 "--stats-file", str(stats), "--quiet", "--param-file", "none"], fc_log)
     out: dict = {"packets_requested": n}
     try:
         v.connect(30.0)
@@ -419,7 +419,7 @@ def realtime_sensor_loss(rate_hz: float = 250.0, loss_after_s: float = 6.0) -> d
     gcs.bind(("127.0.0.1", gcs_port))
     gcs.setblocking(False)
     fc = _spawn(["fc.cli", "--sitl", "--realtime", "--rate", str(rate_hz), "--sim", f"udp:127.0.0.1:{hil_port}",
-                 "--gcs", f"udp:127.0.0.1:{gcs_port}", "--quiet"], fc_log)
+                 "--gcs", f"udp:127.0.0.1:{gcs_port}", "--quiet", "--param-file", "none"], fc_log)
     enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     par = mavlink.MAVLink(None)
     par.robust_parsing = True

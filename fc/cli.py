@@ -106,7 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="benchmark: with --log-dir, log only in every other S s of wall time and report "
                         "steps/s with and without logging in --stats-file (the log then has gaps)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a parameter at start (repeatable), e.g. --param MIS_TAKEOFF_ALT=3")
+                   help="set a parameter at start (repeatable), e.g. --param MIS_TAKEOFF_ALT=3; wins over "
+                        "the parameter file and is not written to it")
+    p.add_argument("--param-file", metavar="FILE|none", default=None,
+                   help="where parameters set over MAVLink persist (default fc-params-N.toml in the working "
+                        "directory, N the instance); 'none' keeps them in memory only")
     p.add_argument("--stats-file", metavar="FILE.json", help="write loop statistics (steps/s, latency p50/p99, "
                    "realtime lateness / missed steps) here at exit")
     p.add_argument("--status-interval", type=float, default=10.0, metavar="S",
@@ -169,11 +173,23 @@ def _main(argv: list[str] | None) -> int:
     except ConfigError as exc:
         return fail(str(exc))
 
+    from fc.paramfile import ParamFileError, ParamSaver, load_params, resolve_param_file
     from fc.params import ParamError
     from fc.registry import default_store
     from fc.sys_params import AUTOSTART
 
     store = default_store()
+    # load order (SPEC "Instances and ports"): the parameter file, then the instance's identity
+    # over any stored value, then --param (wins; not written to the file)
+    param_path = resolve_param_file(args.param_file, n)
+    if param_path is not None and not param_path.resolve().parent.is_dir():
+        return fail(f"--param-file {args.param_file}: directory {param_path.resolve().parent} does not exist")
+    try:
+        loaded = load_params(param_path, store)
+    except ParamFileError as exc:
+        return fail(str(exc))
+    for issue in loaded.issues:
+        print(f"{PROG}: warning: {issue}", file=sys.stderr, flush=True)
     # as PX4's SITL start-up: the system id from the instance, the airframe id from the geometry
     store.set("MAV_SYS_ID", n + 1)
     store.set("SYS_AUTOSTART", AUTOSTART.get(vehicle.geometry, 0))
@@ -211,12 +227,20 @@ def _main(argv: list[str] | None) -> int:
                        stats_file=args.stats_file, log_ab_s=args.log_ab,
                        status_every_s=args.status_interval if args.status_interval > 0 else math.inf,
                        quiet=args.quiet)
+    saver = ParamSaver(store, param_path, loaded).start()  # from now on, changes persist
     try:
-        daemon = Daemon(vehicle, store, cfg)
+        daemon = Daemon(vehicle, store, cfg, saver=saver)
     except hil.LinkError as exc:
+        saver.close()
         return fail(str(exc), 1)
     except OSError as exc:  # e.g. a ground-station port that cannot be bound
+        saver.close()
         return fail(f"cannot open sockets: {exc.strerror or exc}", 1)
+    for issue in loaded.issues:  # also to the ground station, once it listens
+        daemon.commander.event(4, str(issue))  # MAV_SEVERITY_WARNING
+    if param_path is not None and not cfg.quiet:
+        how = f"{len(loaded.applied)} loaded" if loaded.existed else "none stored yet"
+        print(f"{PROG}: parameters persist in {param_path} ({how})", flush=True)
     return daemon.run()
 
 

@@ -56,6 +56,7 @@ SPIN_S = 0.0003  # realtime: busy-wait this tail before each deadline (poll wake
 HOUSEKEEPING_S = 0.5  # lockstep: link service / heartbeat / messages at least this often (wall time)
 SWEEP_S = 0.002  # lockstep: ground-station sockets polled at least this often (wall time) while stepping
 GCS_TICK_US = 4000  # streams, heartbeats and STATUSTEXT go out at most 4 ms of simulated time late (250 Hz)
+IDLE_PUMP_S = 0.004  # no sample for this long (wall): file transfers are pumped on the wall clock
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
@@ -111,7 +112,8 @@ class Ring:
 class Daemon:
     """The fc process. Build with a vehicle model, a parameter store and a config; ``run()``."""
 
-    def __init__(self, vehicle, store, cfg: DaemonConfig, out=None, err=None):
+    def __init__(self, vehicle, store, cfg: DaemonConfig, out=None, err=None, saver=None):
+        """``saver``: the parameter file's fc.paramfile.ParamSaver (started; closed at shutdown)."""
         from fc.links.gcs import GcsServer
         from fc.stack import FlightStack
 
@@ -128,16 +130,19 @@ class Daemon:
         self.gcs = None
         self.logger = None
         self.stop = None
+        self.saver = saver
+        self._saver_error: str | None = None
         if cfg.log_dir:
             from fc.flightlog import FlightLogger
 
-            self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(),
+            ints = {n for n in store.names() if store.definition(n).type == "INT32"}
+            self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(), int_params=ints, px4=self.stack,
                                        info={"sim": str(cfg.sim), "mode": "lockstep" if self.lockstep else "realtime"})
             store.subscribe(self._log_param)
         try:
             self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core, sysid=cfg.sysid,
                                  on_text=self._log_text if self.logger is not None else None,
-                                 comm_errors=self._hil_errors)
+                                 comm_errors=self._hil_errors, host=self._gcs_host())
             self.link = hil.open_fc_link(cfg.sim, cfg.sysid)
         except BaseException:
             self._close_io()
@@ -181,6 +186,47 @@ class Daemon:
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
+
+    # -- issue 12: the link's file services, parameter storage and reboot -----------------------
+    def _gcs_host(self):
+        """MAVLink FTP (/log = --log-dir, /etc/extras = the parameter metadata), log download,
+        parameter storage, the battery, reboot (docs/GCS-SERVICES.md)."""
+        from fc.links.ftp import VirtualFS
+        from fc.links.gcs.services import GcsHost
+        from fc.param_metadata import ComponentMetadata
+
+        store = self.store
+        vfs = VirtualFS()
+        if self.cfg.log_dir:
+            vfs.add_dir("log", self.cfg.log_dir)
+        meta = ComponentMetadata([store.definition(n) for n in store.names()])  # the final registry
+        meta.install(vfs)
+        lg = self.logger
+        return GcsHost(vfs=vfs, metadata=meta, log_dir=self.cfg.log_dir,
+                       active_log=(lambda: lg.path) if lg is not None else None, param_saver=self.saver,
+                       battery=self.stack.battery_status, on_reboot=self._reboot)
+
+    def _reboot(self) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN p1 1 (disarmed): the flight software starts again in
+        this process (fc.stack.FlightStack.restart); sockets stay, a new flight log begins."""
+        self.stack.restart()
+        self.core, self.commander = self.stack.core, self.stack.commander
+        self.gcs.rebind(self.commander, self.core)
+        if self.logger is not None:
+            try:
+                self.logger.start_flight(self.now_us)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("flight log restart", exc)
+        self.say(f"reboot: flight software restarted ({self.stack.restarts})")
+
+    def _services_idle(self) -> None:
+        """File transfers while no sample comes (the simulator stopped or paused): the link's
+        budgeted pump, on the wall clock."""
+        if self.gcs.services.active and _monotonic() - self._last_sensor_wall > IDLE_PUMP_S:
+            try:
+                self.gcs.tick(self.now_us)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("gcs tick", exc)
 
     # -- flight-log hooks: every STATUSTEXT sent and every parameter change, in simulated time --
     def _log_text(self, severity: int, text: str) -> None:
@@ -435,6 +481,12 @@ class Daemon:
                 self._status_line()
         if len(self._hil_told) < 2 and (link.bad or link.rx_foreign):
             self._hil_news()
+        sv = self.saver
+        if sv is not None and sv.error != self._saver_error:  # a failed parameter write: say it once
+            self._saver_error = sv.error
+            if sv.error:
+                self.warn(sv.error)
+                self.commander.event(4, sv.error)  # MAV_SEVERITY_WARNING
         self._rebuild_poller()  # a TCP (re)connect or drop changes the HIL socket
         return min(self._next_hb, self._next_wait_msg, self._next_status)
 
@@ -486,11 +538,15 @@ class Daemon:
                 poll, link_fd = self._poller.poll, self._link_fd  # housekeeping may rebuild them
             if now < sweep and link_fd >= 0 and on_hil(1):
                 continue  # a datagram from the simulator was there and is handled
+            wait = due - now
+            if wait > IDLE_PUMP_S and self.gcs.services.active:
+                wait = IDLE_PUMP_S  # a file transfer runs: come back to it while no sample comes
             try:  # (blocks until something is readable; returns at once if something is)
-                ev = poll(int((due - now) * 1000.0 + 0.999) if due > now else 0)
+                ev = poll(int(wait * 1000.0 + 0.999) if wait > 0 else 0)
             except (InterruptedError, ValueError, OSError):
                 continue
             sweep = mono() + SWEEP_S
+            self._services_idle()
             if ev:
                 if len(ev) == 1 and ev[0][0] == link_fd:
                     on_hil(1)
@@ -510,6 +566,7 @@ class Daemon:
                 now = time.monotonic()
                 due = self._housekeeping(now)
                 self._io_select(min((rem - spin_ns) * 1e-9, due - now, 0.5))
+                self._services_idle()
                 continue
             while pc() < deadline:  # short spin tail
                 pass
@@ -578,6 +635,11 @@ class Daemon:
             except Exception:  # noqa: BLE001
                 pass
         self._close_io()
+        if self.saver is not None:
+            try:
+                self.saver.close()  # writes a pending parameter change
+            except Exception as exc:  # noqa: BLE001
+                self._fault("parameter file", exc)
         if self.logger is not None:
             try:
                 self.logger.stop()

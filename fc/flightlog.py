@@ -1,7 +1,10 @@
 """Flight logger: PX4 ULog files written off the control path.
 
 One wide topic, ``fc_step``, one record per control step while armed (and at a low rate while
-disarmed), plus logged strings ('L') for events / STATUSTEXT and parameter changes ('P').
+disarmed), plus logged strings ('L') for events / STATUSTEXT and parameter changes ('P'). With a
+``px4`` source (the daemon's FlightStack), PX4's own topics too, with PX4's names, field names and
+types (PX4-Autopilot msg/*.msg) at PX4-like logging rates, so that Flight Review's and
+PlotJuggler's PX4 views show the flight: :data:`PX4_TOPICS` (docs/LOGS.md, "PX4 topics").
 The record layout is defined ONCE, in :data:`LOG_RECORD_SPEC`; :data:`FIELDS` are its names and
 the keys of every trace dict (``mavlink_tools.logs.load_flight`` and :class:`TraceRecorder` return
 the same keys, plus ``t`` = timestamp in seconds of simulated time).
@@ -36,6 +39,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from fc.geometry import quat_from_euler
 
 __all__ = [
     "LogField", "LOG_RECORD_SPEC", "FIELDS", "KEYS", "TOPIC", "FlightLogger", "TraceRecorder",
@@ -232,19 +237,26 @@ class UlogEncoder:
     VERSION = 1
 
     @classmethod
-    def file_start(cls, start_us: int, params: dict[str, Any], info: dict[str, Any]) -> bytes:
+    def file_start(cls, start_us: int, params: dict[str, Any], info: dict[str, Any],
+                   topics: Iterable[Px4Topic] = ()) -> bytes:
+        """Header and definitions: ``fc_step`` (msg_id 0), then each of ``topics`` (its msg_id)."""
+        topics = list(topics)
         out = bytearray()
         out += cls.HEADER_MAGIC + bytes([cls.VERSION]) + struct.pack("<Q", int(start_us))
         # 'B' flag bits: must be the first message; no compat / incompat bits, no appended data
         out += _msg("B", bytes(8) + bytes(8) + struct.pack("<QQQ", 0, 0, 0))
         fmt = TOPIC + ":" + "".join(f"{f.ctype} {f.name};" for f in LOG_RECORD_SPEC)
         out += _msg("F", fmt.encode("ascii"))
+        for tp in topics:
+            out += _msg("F", tp.format().encode("ascii"))
         for k, v in info.items():
             out += cls.info(k, v)
         for k, v in params.items():
             out += cls.param(k, v)
-        # data section starts with the subscription
+        # data section starts with the subscriptions
         out += _msg("A", struct.pack("<BH", 0, MSG_ID) + TOPIC.encode("ascii"))
+        for tp in topics:
+            out += _msg("A", struct.pack("<BH", 0, tp.msg_id) + tp.name.encode("ascii"))
         return bytes(out)
 
     @staticmethod
@@ -287,6 +299,225 @@ def flight_filename(n: int, when: _dt.datetime | None = None) -> str:
 
 
 # -------------------------------------------------------------------------------------------
+# PX4's topics (PX4-Autopilot msg/*.msg: the topic names, field names, types and order PX4 logs;
+# each a subset: the fields whose quantity this fc has). Written from the ``px4`` source -- the
+# daemon's FlightStack: ``core``, ``commander``, ``battery_status``, ``vehicle``, ``store`` -- at
+# PX4's default logging intervals (logger/logged_topics.cpp) of simulated time.
+
+_ULOG_CODE = {"float": "f", "double": "d", "bool": "?", "uint8_t": "B", "uint16_t": "H", "uint32_t": "I",
+              "int32_t": "i", "uint64_t": "Q"}
+_NAN = math.nan
+_NAN3 = (_NAN, _NAN, _NAN)
+# custom_mode (PX4 layout) -> vehicle_status.nav_state (NAVIGATION_STATE_*)
+NAV_STATE = {(4 << 16) | (3 << 24): 4, (4 << 16) | (2 << 24): 17, (4 << 16) | (6 << 24): 18,
+             (4 << 16) | (4 << 24): 3, (4 << 16) | (5 << 24): 5, 6 << 16: 14, 3 << 16: 2, 2 << 16: 1, 1 << 16: 0}
+
+
+@dataclass(frozen=True, slots=True)
+class Px4TopicSpec:
+    name: str  # PX4's topic name
+    interval_us: int  # logged at most this often (simulated time)
+    fields: tuple[tuple[str, str], ...]  # (ULog type, field name), in PX4's order
+    values: Any  # (source, now_us) -> the values (arrays flattened), or None: nothing new to log
+    doc: str = ""
+
+
+class Px4Topic:
+    """A topic of one logger: its spec, msg_id, packer and schedule."""
+
+    __slots__ = ("spec", "name", "msg_id", "interval_us", "next_us", "size", "pack_into", "values", "errors")
+
+    def __init__(self, spec: Px4TopicSpec, msg_id: int):
+        self.spec = spec
+        self.name = spec.name
+        self.msg_id = msg_id
+        self.interval_us = spec.interval_us
+        self.next_us = 0
+        fmt = "<HBH"
+        for t, _n in spec.fields:
+            base, _, n = t.partition("[")
+            fmt += (n.rstrip("]") if n else "") + _ULOG_CODE[base]
+        st = struct.Struct(fmt)
+        self.size = st.size
+        self.pack_into = st.pack_into
+        self.values = spec.values
+        self.errors = 0
+
+    def format(self) -> str:
+        return self.name + ":" + "".join(f"{t} {n};" for t, n in self.spec.fields)
+
+
+def _body_z(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """The body z axis (FRD) in NED for ZYX Euler angles."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw),
+                              math.sin(yaw))
+    return cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+
+
+def _v_local_position(src: Any, t: int) -> tuple:
+    core = src.core
+    e, est = core.est, core.estimator
+    lat, lon, alt = est.origin_lat_deg, est.origin_lon_deg, est.origin_alt_m
+    glob = lat == lat
+    return (t, t, e.pos_valid, e.alt_valid, e.pos_valid, e.alt_valid, e.x, e.y, e.z, e.vx, e.vy, e.vz, e.vz,
+            -e.az_up, e.yaw, e.attitude_valid, glob, glob, lat, lon, alt)
+
+
+def _v_local_position_setpoint(src: Any, t: int) -> tuple:
+    core = src.core
+    if not core.flying:
+        return (t,) + (_NAN,) * 14
+    r, c = core.ref, core.ctrl
+    f = c.wrench.thrust / src.vehicle.thrust_max
+    bx, by, bz = _body_z(c.roll_d, c.pitch_d, c.yaw_d)
+    return (t, r.x, r.y, r.z, r.yaw, r.yaw_rate, r.vx, r.vy, r.vz, r.ax, r.ay, r.az, -f * bx, -f * by, -f * bz)
+
+
+def _v_attitude(src: Any, t: int) -> tuple:
+    e = src.core.est
+    return (t, t, *quat_from_euler(e.roll, e.pitch, e.yaw))
+
+
+def _v_attitude_setpoint(src: Any, t: int) -> tuple:
+    core = src.core
+    if not core.flying:
+        return (t,) + (_NAN,) * 10
+    c = core.ctrl
+    r, p, y = c.roll_d, c.pitch_d, c.yaw_d
+    return (t, r, p, y, *quat_from_euler(r, p, y), 0.0, 0.0, -c.wrench.thrust / src.vehicle.thrust_max)
+
+
+def _v_angular_velocity(src: Any, t: int) -> tuple:
+    e = src.core.est
+    return (t, t, e.p, e.q, e.r)
+
+
+def _v_actuator_motors(src: Any, t: int) -> tuple:
+    core = src.core
+    u = core.cmd.u
+    if not core.cmd.armed:
+        return (t, t, 0) + (_NAN,) * 12
+    return (t, t, 0, u[0], u[1], u[2], u[3]) + (_NAN,) * 8
+
+
+def _v_vehicle_status(src: Any, t: int) -> tuple:
+    vs = src.commander.vehicle_status()
+    nav = NAV_STATE.get(vs.custom_mode, 4)
+    return (t, 2 if vs.armed else 1, nav, nav, 1, 1, vs.system_status == 5, 2, int(src.store.get("MAV_SYS_ID")), 1)
+
+
+def _v_battery_status(src: Any, t: int) -> tuple:
+    b = src.battery_status
+    n = max(0, min(14, int(b.cell_count)))
+    cell = b.cell_voltage_v
+    i = b.current_a
+    return ((t, b.connected, b.voltage_v, b.voltage_v, i, i if i >= 0.0 else 0.0, b.discharged_mah, b.remaining,
+             b.time_remaining_s, n, 0, 1) + (cell,) * n + (0.0,) * (14 - n) + (b.warning,))
+
+
+def _v_sensor_combined(src: Any, t: int) -> tuple:
+    core = src.core
+    s = core.sample
+    dt = int(core.dt * 1e6)
+    return (t, s.gx, s.gy, s.gz, dt, 0, s.ax, s.ay, s.az, dt)
+
+
+class _GpsValues:
+    """vehicle_gps_position: each new fix once (core.gps, the last HIL_GPS)."""
+
+    def __init__(self) -> None:
+        self.last_us = -1
+
+    def __call__(self, src: Any, t: int) -> tuple | None:
+        g = src.core.gps
+        if g is None or g.time_us == self.last_us:
+            return None
+        self.last_us = g.time_us
+        vn, ve = g.vn, g.ve
+        return (t, g.time_us, g.lat_deg, g.lon_deg, g.alt_m, int(g.fix_type), g.eph_m, g.epv_m, math.hypot(vn, ve),
+                vn, ve, g.vd, math.atan2(ve, vn), True, int(g.satellites) & 0xFF)
+
+
+def _v_hover_thrust(src: Any, t: int) -> tuple:
+    core = src.core
+    c = core.ctrl
+    return (t, t, c.hover_thrust_n / src.vehicle.thrust_max, bool(c.has_mass_estimate and core.flying))
+
+
+def _v_mass_estimate(src: Any, t: int) -> tuple:
+    core = src.core
+    c = core.ctrl
+    return (t, c.mass_hat, c.hover_thrust_n, bool(c.has_mass_estimate), bool(core.flying and src.commander.control_mode.adapt))
+
+
+_F, _B, _U8, _U64 = "float", "bool", "uint8_t", "uint64_t"
+PX4_TOPICS: tuple[Px4TopicSpec, ...] = (
+    Px4TopicSpec("vehicle_local_position", 100_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), (_B, "xy_valid"), (_B, "z_valid"), (_B, "v_xy_valid"),
+        (_B, "v_z_valid"), (_F, "x"), (_F, "y"), (_F, "z"), (_F, "vx"), (_F, "vy"), (_F, "vz"), (_F, "z_deriv"),
+        (_F, "az"), (_F, "heading"), (_B, "heading_good_for_control"), (_B, "xy_global"), (_B, "z_global"),
+        ("double", "ref_lat"), ("double", "ref_lon"), (_F, "ref_alt")),
+        _v_local_position, "the estimate, NED from the local origin; az from the measured vertical acceleration"),
+    Px4TopicSpec("vehicle_local_position_setpoint", 100_000, (
+        (_U64, "timestamp"), (_F, "x"), (_F, "y"), (_F, "z"), (_F, "yaw"), (_F, "yawspeed"), (_F, "vx"), (_F, "vy"),
+        (_F, "vz"), ("float[3]", "acceleration"), ("float[3]", "thrust")),
+        _v_local_position_setpoint, "the reference generator's output; thrust = the controller's collective "
+        "(normalised by the maximum) along the desired body axis, NED; NaN while not flying"),
+    Px4TopicSpec("vehicle_attitude", 50_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), ("float[4]", "q")),
+        _v_attitude, "estimated attitude, quaternion (w, x, y, z) body FRD -> NED"),
+    Px4TopicSpec("vehicle_attitude_setpoint", 50_000, (
+        (_U64, "timestamp"), (_F, "roll_body"), (_F, "pitch_body"), (_F, "yaw_body"), ("float[4]", "q_d"),
+        ("float[3]", "thrust_body")),
+        _v_attitude_setpoint, "the position loop's attitude demand and the normalised collective (-z body); NaN "
+        "while not flying"),
+    Px4TopicSpec("vehicle_angular_velocity", 20_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), ("float[3]", "xyz")),
+        _v_angular_velocity, "estimated body rates, FRD"),
+    Px4TopicSpec("actuator_motors", 100_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), ("uint16_t", "reversible_flags"), ("float[12]", "control")),
+        _v_actuator_motors, "motor commands 0..1 in the airframe's motor order; NaN unused or disarmed (PX4)"),
+    Px4TopicSpec("vehicle_status", 100_000, (
+        (_U64, "timestamp"), (_U8, "arming_state"), (_U8, "nav_state_user_intention"), (_U8, "nav_state"),
+        (_U8, "hil_state"), (_U8, "vehicle_type"), (_B, "failsafe"), (_U8, "system_type"), (_U8, "system_id"),
+        (_U8, "component_id")),
+        _v_vehicle_status, "arming state (1 disarmed, 2 armed), PX4 nav_state of the mode, failsafe"),
+    Px4TopicSpec("battery_status", 200_000, (
+        (_U64, "timestamp"), (_B, "connected"), (_F, "voltage_v"), (_F, "voltage_filtered_v"), (_F, "current_a"),
+        (_F, "current_filtered_a"), (_F, "discharged_mah"), (_F, "remaining"), (_F, "time_remaining_s"),
+        (_U8, "cell_count"), (_U8, "source"), (_U8, "id"), ("float[14]", "voltage_cell_v"), (_U8, "warning")),
+        _v_battery_status, "the simulated battery (fc/battery.py)"),
+    Px4TopicSpec("sensor_combined", 20_000, (
+        (_U64, "timestamp"), ("float[3]", "gyro_rad"), ("uint32_t", "gyro_integral_dt"),
+        ("int32_t", "accelerometer_timestamp_relative"), ("float[3]", "accelerometer_m_s2"),
+        ("uint32_t", "accelerometer_integral_dt")),
+        _v_sensor_combined, "the HIL_SENSOR sample, body FRD (every sample is in fc_step)"),
+    Px4TopicSpec("vehicle_gps_position", 20_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), ("double", "latitude_deg"), ("double", "longitude_deg"),
+        ("double", "altitude_msl_m"), (_U8, "fix_type"), (_F, "eph"), (_F, "epv"), (_F, "vel_m_s"), (_F, "vel_n_m_s"),
+        (_F, "vel_e_m_s"), (_F, "vel_d_m_s"), (_F, "cog_rad"), (_B, "vel_ned_valid"), (_U8, "satellites_used")),
+        None, "each HIL_GPS fix once"),
+    Px4TopicSpec("hover_thrust_estimate", 100_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), (_F, "hover_thrust"), (_B, "valid")),
+        _v_hover_thrust, "the controller's hover thrust over the maximum collective (the ASMC's m_hat g)"),
+    Px4TopicSpec("mass_estimate", 100_000, (
+        (_U64, "timestamp"), (_F, "mass_kg"), (_F, "hover_thrust_n"), (_B, "valid"), (_B, "adapting")),
+        _v_mass_estimate, "ours (not PX4's): the adaptive mass estimate, kg, its hover thrust, N; adapting = "
+        "the adaptation runs (airborne, not landing)"),
+)
+
+
+def px4_topics() -> list[Px4Topic]:
+    """A logger's own topic objects (msg_id 1.. in PX4_TOPICS order; fc_step is 0)."""
+    out = []
+    for i, spec in enumerate(PX4_TOPICS, 1):
+        if spec.values is None:  # stateful values (the GPS: each fix once)
+            spec = Px4TopicSpec(spec.name, spec.interval_us, spec.fields, _GpsValues(), spec.doc)
+        out.append(Px4Topic(spec, i))
+    return out
+
+
+# -------------------------------------------------------------------------------------------
 
 _OPEN, _DATA, _BYTES, _CLOSE, _STOP = range(5)
 
@@ -320,6 +551,8 @@ def log_step(self, core, mode, armed, now_us):
     self._off = off
     if off > self._limit:
         self._handoff()
+    if t >= self._px4_next:
+        self._px4_step(t)
 """
 
 
@@ -349,9 +582,18 @@ class FlightLogger:
         disarmed_rate_hz: float = 5.0,
         flush_interval_s: float = 0.5,
         chunk_records: int = 2048,
+        int_params: Iterable[str] = (),
+        px4: Any = None,
     ) -> None:
+        """``int_params``: parameters logged as int32_t (PX4's INT32 ones); ``px4``: the source of
+        PX4's topics (the daemon's FlightStack: core, commander, battery_status, vehicle, store),
+        None for ``fc_step`` only."""
         self.log_dir = Path(log_dir)
-        self.params = dict(params or {})
+        self.int_params = frozenset(int_params)
+        self.params = {k: self._typed(k, v) for k, v in (params or {}).items()}
+        self._px4_src = px4
+        self._topics = px4_topics() if px4 is not None else []
+        self._px4_next = 0 if px4 is not None else 1 << 62  # simulated time the next PX4 topic is due
         self.info = dict(info or {})
         self.flush_interval_s = float(flush_interval_s)
         self.disarmed_period_us = int(1e6 / disarmed_rate_hz) if disarmed_rate_hz > 0 else 1 << 62
@@ -405,7 +647,11 @@ class FlightLogger:
             "log_start_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }
         info.update(self.info)
-        head = UlogEncoder.file_start(now_us, self.params, info)
+        head = UlogEncoder.file_start(now_us, self.params, info, self._topics)
+        for tp in self._topics:  # every topic at the start of the file
+            tp.next_us = 0
+        if self._topics:
+            self._px4_next = 0
         self.files.append(path)
         self._q.put((_OPEN, path, head))
         self._open = True
@@ -432,10 +678,42 @@ class FlightLogger:
         New files of later flights start with the updated values."""
         if not isinstance(name, str) or not 0 < len(name) <= 16:
             raise TypeError(f"log_param: a parameter name is a str of 1..16 characters, got {name!r}")
-        value = float(value)
+        value = self._typed(name, value)
         self.params[name] = value
         if self._open:
             self._put_bytes(UlogEncoder.param(name, value), now_us)
+
+    def _typed(self, name: str, value: Any) -> Any:
+        """int for the INT32 parameters (ULog int32_t, as PX4 logs them), else float."""
+        v = float(value)
+        return int(v) if name in self.int_params and v.is_integer() else v
+
+    def _px4_step(self, t: int) -> None:
+        """Write the PX4 topics due at simulated time ``t`` (from log_step; the buffer has room for
+        them: each is smaller than an fc_step record, and the buffer is handed off when full)."""
+        src = self._px4_src
+        nxt = 1 << 62
+        for tp in self._topics:
+            due = tp.next_us
+            if t >= due:
+                iv = tp.interval_us
+                tp.next_us = due + iv if t - due < iv else t + iv
+                try:
+                    vals = tp.values(src, t)
+                    if vals is not None:
+                        off = self._off
+                        if off + tp.size > len(self._buf):
+                            self._handoff()
+                            off = 0
+                        tp.pack_into(self._buf, off, tp.size - 3, 68, tp.msg_id, *vals)
+                        self._off = off + tp.size
+                except Exception:  # noqa: BLE001 - a missing view or an odd value loses that record only
+                    tp.errors += 1
+            if tp.next_us < nxt:
+                nxt = tp.next_us
+        self._px4_next = nxt
+        if self._off > self._limit:
+            self._handoff()
 
     def _put_bytes(self, b: bytes, now_us: int) -> None:
         if self._stopped:

@@ -47,6 +47,7 @@ class SitlStack:
     truth_csv: str | None = None
     log_dir: str | None = None
     fc_args: list = field(default_factory=list)
+    param_file: str | None = "none"  # fc --param-file: "none" (default) so runs never share stored parameters
     sim_args: list = field(default_factory=list)
     quiet: bool = True
     cpu: int | None = None  # pin both processes to this CPU (lockstep is serial: one CPU avoids
@@ -117,6 +118,8 @@ class SitlStack:
         if self.log_dir:
             fc += ["--log-dir", str(self.log_dir)]
         fc += list(self.fc_args)
+        if self.param_file is not None and "--param-file" not in fc:
+            fc += ["--param-file", str(self.param_file)]
         self._spawn(fc, "fc")
         time.sleep(0.2)
         for p in self.procs:

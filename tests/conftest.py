@@ -3,7 +3,9 @@ and a pymavlink ground-station client.
 
 Every process is started with ``sys.executable -m ...`` in its own session, its stdout and stderr
 go to files under the test's tmp_path (never pipes: a full pipe would block the process), and it
-is stopped by PID at teardown, also when the test fails: SIGTERM, wait, then SIGKILL.
+is stopped by PID at teardown, also when the test fails: SIGTERM, wait, then SIGKILL. An fc
+gets ``--param-file none`` unless the test names a parameter file (the fc runs in the
+repository: its default fc-params-N.toml would carry one test's parameters into the next).
 """
 from __future__ import annotations
 
@@ -41,7 +43,7 @@ def free_tcp_port() -> int:
 class Proc:
     """A child process with its output in files."""
 
-    def __init__(self, name: str, args: list[str], logdir: Path, env: dict | None = None):
+    def __init__(self, name: str, args: list[str], logdir: Path, env: dict | None = None, cwd: Path | None = None):
         self.name = name
         self.args = [sys.executable, "-m", *args]
         self.out_path = logdir / f"{name}.out"
@@ -53,11 +55,13 @@ class Proc:
             self.err_path = logdir / f"{name}-{k}.err"
         e = dict(os.environ)
         e["PYTHONUNBUFFERED"] = "1"
+        if cwd is not None:  # run elsewhere, still this checkout's code
+            e["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), e.get("PYTHONPATH", "")]))
         e.update(env or {})
         self._out = open(self.out_path, "wb")  # noqa: SIM115
         self._err = open(self.err_path, "wb")  # noqa: SIM115
         self.p = subprocess.Popen(self.args, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                  cwd=ROOT, env=e, start_new_session=True)
+                                  cwd=cwd or ROOT, env=e, start_new_session=True)
         self.pid = self.p.pid
 
     @property
@@ -107,11 +111,15 @@ class Proc:
 
 @pytest.fixture
 def procs(tmp_path, request):
-    """start(name, *module_args) -> Proc; every process is stopped by PID at teardown."""
+    """start(name, *module_args, env=None, cwd=None) -> Proc; every process is stopped by PID at
+    teardown. ``cwd``: run there (default the repository) with this checkout on PYTHONPATH."""
     started: list[Proc] = []
 
-    def start(name: str, *args: str, env: dict | None = None) -> Proc:
-        p = Proc(name, [str(a) for a in args], tmp_path, env)
+    def start(name: str, *args: str, env: dict | None = None, cwd: Path | None = None) -> Proc:
+        args = [str(a) for a in args]
+        if args and args[0] == "fc.cli" and "--param-file" not in args and cwd is None:
+            args += ["--param-file", "none"]  # nothing persists between tests (they run in the repository)
+        p = Proc(name, args, tmp_path, env, cwd)
         started.append(p)
         return p
 

@@ -5,7 +5,9 @@ autopilot, runs one job and prints one JSON line: {"ok": bool, ...}.
     python tests/mavsdk_services_client.py PORT JOB [ARGS...]
 
 JOBs: ftp-list DIR | ftp-get REMOTE LOCAL_DIR burst|plain | ftp-same LOCAL REMOTE |
-      metadata | log-entries | log-get ID OUT_PATH | log-erase
+      metadata | log-entries | log-get ID OUT_PATH | log-erase |
+      battery-metadata GAP_S (telemetry.battery, then component metadata, then the battery again
+      at least GAP_S later)
 """
 from __future__ import annotations
 
@@ -43,21 +45,23 @@ async def main(port: int, job: str, args: list[str]) -> dict:
         same = await ftp.are_files_identical(args[0], args[1])
         return {"ok": True, "identical": bool(same)}
     if job == "metadata":
-        from mavsdk.asyncio.plugins.component_metadata import ComponentMetadataAsync, MetadataType
-        cm = ComponentMetadataAsync(system)
-        got: dict = {}
+        return {"ok": True, **await _metadata(system)}
+    if job == "battery-metadata":
+        import time
 
-        async def collect():
-            async for upd in cm.subscribe_metadata_available():
-                t = int(upd.type)
-                if t == int(MetadataType.ALL_COMPLETED):
-                    return
-                got[t] = upd.json_metadata
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        tel = TelemetryAsync(system)
 
-        task = asyncio.ensure_future(collect())
-        await cm.request_autopilot_component()
-        await asyncio.wait_for(task, 40.0)
-        return {"ok": True, "types": sorted(got), "parameter_json": got.get(int(MetadataType.PARAMETER))}
+        async def battery() -> list:
+            async for b in tel.subscribe_battery():
+                return [float(b.voltage_v), float(b.remaining_percent), int(b.id)]
+
+        t0 = time.monotonic()
+        first = await asyncio.wait_for(battery(), 10.0)
+        meta = await _metadata(system)
+        await asyncio.sleep(max(0.0, float(args[0]) - (time.monotonic() - t0)))
+        second = await asyncio.wait_for(battery(), 10.0)
+        return {"ok": True, "battery": [first, second], **meta}
     if job == "log-entries":
         from mavsdk.asyncio.plugins.log_files import LogFilesAsync
         lf = LogFilesAsync(system)
@@ -78,6 +82,25 @@ async def main(port: int, job: str, args: list[str]) -> dict:
         await lf.erase_all_log_files()
         return {"ok": True}
     return {"ok": False, "error": f"unknown job {job}"}
+
+
+async def _metadata(system) -> dict:
+    """component_metadata: every metadata file of the autopilot (its JSON by type)."""
+    from mavsdk.asyncio.plugins.component_metadata import ComponentMetadataAsync, MetadataType
+    cm = ComponentMetadataAsync(system)
+    got: dict = {}
+
+    async def collect():
+        async for upd in cm.subscribe_metadata_available():
+            t = int(upd.type)
+            if t == int(MetadataType.ALL_COMPLETED):
+                return
+            got[t] = upd.json_metadata
+
+    task = asyncio.ensure_future(collect())
+    await cm.request_autopilot_component()
+    await asyncio.wait_for(task, 40.0)
+    return {"types": sorted(got), "parameter_json": got.get(int(MetadataType.PARAMETER))}
 
 
 if __name__ == "__main__":

@@ -628,5 +628,5 @@ def test_parameter_set_in_flight_is_logged_and_the_next_flight_log_is_whole(sitl
     assert first.initial_parameters["MPC_LAND_SPEED"] == pytest.approx(0.4)
     assert second.initial_parameters["MPC_LAND_SPEED"] == pytest.approx(0.55)
     for u in (first, second):
-        d = u.get_dataset(u.data_list[0].name).data
+        d = u.get_dataset("fc_step").data  # (the PX4 topics are there too)
         assert len(d["timestamp"]) > 500 and (d["armed"] > 0).any()

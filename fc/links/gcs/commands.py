@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as ML
 
 from fc.commander import FORCE_MAGIC
-from fc.modes import ACCEPTED, FAILED, SEV_ERROR, TEMPORARILY_REJECTED, UNSUPPORTED
+from fc.modes import ACCEPTED, DENIED, FAILED, SEV_ERROR, SEV_INFO, SEV_WARNING, TEMPORARILY_REJECTED, UNSUPPORTED
 
 if TYPE_CHECKING:  # pragma: no cover
     from .link import GcsLink, Peer
@@ -80,6 +80,9 @@ class Commands:
             ML.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             ML.MAV_CMD_GET_HOME_POSITION: self.get_home_position,
             ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.request_autopilot_capabilities,
+            # issue 12: parameter storage and reboot (the services' section below)
+            ML.MAV_CMD_PREFLIGHT_STORAGE: self.preflight_storage,
+            ML.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self.reboot_shutdown,
         }
 
     # -- the receive side -----------------------------------------------------------------------
@@ -237,6 +240,8 @@ class Commands:
     def request_message(self, k: Command) -> Result:
         s = self.s
         mid = int(k.p1) if math.isfinite(k.p1) else -1
+        if mid == COMPONENT_METADATA_ID and s.host.metadata is not None:
+            return self.component_metadata(k)
         b = s.streams.builders.get(mid)
         if b is None:
             return UNSUPPORTED, None
@@ -256,5 +261,53 @@ class Commands:
         s = self.s
         return ACCEPTED, (lambda: s.send(k.link, s.streams.autopilot_version(k.link), k.peer.addr))
 
+    # -- issue 12: component metadata, parameter storage, reboot --------------------------------
+    def component_metadata(self, k: Command) -> Result:
+        """REQUEST_MESSAGE 397: COMPONENT_METADATA, pointing at the general-metadata file on our FTP
+        server (fc/param_metadata.py)."""
+        s = self.s
+        msg = s.host.metadata.message((s.now_us // 1000) & 0xFFFFFFFF)
+        return ACCEPTED, (lambda: s.send(k.link, msg, k.peer.addr))
+
+    def preflight_storage(self, k: Command) -> Result:
+        """245, as PX4: p1 0 load the parameter file, 1 save it, 2 reset to defaults (fc/paramfile.py:
+        MAV_SYS_ID and SYS_AUTOSTART, the instance's identity, are kept); refused while armed."""
+        s = self.s
+        saver = s.host.param_saver
+        if saver is None:
+            return UNSUPPORTED, None
+        if s.commander.armed:
+            s.commander.deny("Parameter storage", "disarm first")
+            return TEMPORARILY_REJECTED, None
+        result, text = saver.storage_command(k.p1, keep=STORAGE_KEEP)
+        s.commander.event(SEV_INFO if result == ACCEPTED else SEV_WARNING, text)
+        return result, None
+
+    def reboot_shutdown(self, k: Command) -> Result:
+        """246, as PX4's commander: p1 0 nothing (ACCEPTED; p2.. address other components), 1 restart
+        the flight software (disarmed only; fc.stack.FlightStack.restart, after the ACK), 2 shutdown
+        and 3 bootloader are DENIED (SITL: stop the process to shut it down)."""
+        s = self.s
+        c = s.commander
+        p1 = int(k.p1) if math.isfinite(k.p1) and 0 <= k.p1 <= 255 else -1
+        if p1 == 0:
+            return ACCEPTED, None
+        if p1 != 1 or s.host.on_reboot is None:
+            c.deny("Reboot", "only param1 1 (reboot the autopilot) is supported; stop the process to shut down")
+            return DENIED, None
+        if c.armed:
+            return c.deny("Reboot", "disarm first")[0], None
+        reboot = s.host.on_reboot
+
+        def after() -> None:
+            s.flush()  # what the old commander still has to say
+            s.statustext(SEV_WARNING, "Rebooting: the flight software restarts (parameters, mission, fence and "
+                         "rally points kept)")
+            reboot()
+        return ACCEPTED, after
+
+
+COMPONENT_METADATA_ID = 397  # not in pymavlink 2.4.50's dialect (fc/param_metadata.py encodes it)
+STORAGE_KEEP = ("MAV_SYS_ID", "SYS_AUTOSTART")  # PREFLIGHT_STORAGE reset: the instance's identity (fc/cli.py)
 
 __all__ = ["Command", "Commands", "INT32_MAX"]

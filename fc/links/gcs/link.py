@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -99,6 +100,18 @@ class Peer:
     sysid: int = 0
     compid: int = 0
     bucket: TokenBucket = field(default_factory=lambda: TokenBucket(FLOOD_RATE, FLOOD_BURST))
+    ftp: Any = None  # its MAVLink FTP server (fc.links.ftp.FtpServer), made at its first request
+    logs: Any = None  # its log-download server (fc.links.logdl.LogServer), likewise
+
+    def close_services(self) -> None:
+        """Close its FTP sessions and log transfer (the peer is dropped, or the fc restarts)."""
+        for svc in (self.ftp, self.logs):
+            if svc is not None:
+                try:
+                    svc.close()
+                except Exception:  # noqa: BLE001 - closing must never fail the link
+                    pass
+        self.ftp = self.logs = None
 
 
 class GcsLink:
@@ -150,6 +163,7 @@ class GcsLink:
             if len(self.peers) >= MAX_PEERS:
                 oldest = min(self.peers.values(), key=lambda q: q.last_rx)
                 del self.peers[oldest.addr]
+                oldest.close_services()
             p = self.peers[addr] = Peer(addr)
             p.bucket.t = now
         p.last_rx = now
@@ -163,6 +177,8 @@ class GcsLink:
         return dests
 
     def close(self) -> None:
+        for p in self.peers.values():
+            p.close_services()
         try:
             self.sock.close()
         except OSError:

@@ -39,7 +39,7 @@ from .commands import Commands
 from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink, link_config
 from .mission import MissionProtocol
 from .params import ParamProtocol
-from .services import Services
+from .services import LOG_MESSAGES, GcsHost, Services
 from .streams import DEFAULT_RATES_HZ, Streams
 
 STATUSTEXT_LEN = 50
@@ -80,9 +80,11 @@ class GcsServer:
 
     def __init__(self, links, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
                  bind_host: str = "127.0.0.1", on_text: Callable[[int, str], None] | None = None,
-                 comm_errors: Callable[[], int] | None = None):
+                 comm_errors: Callable[[], int] | None = None, host: GcsHost | None = None):
         """``links``: LinkConfig (fc.links.gcs.link) or endpoints to send to, each then on an
-        ephemeral port of ``bind_host``."""
+        ephemeral port of ``bind_host``. ``host``: FTP root, metadata, log directory, parameter
+        file, battery, reboot hook (fc.links.gcs.services.GcsHost)."""
+        self.host = host if host is not None else GcsHost()
         self.commander = commander
         self.store = store
         self.core = core
@@ -116,7 +118,7 @@ class GcsServer:
         self.commands = Commands(self)
         self.params = ParamProtocol(self)
         self.missions = MissionProtocol(self)
-        sv = Services(self)
+        self.services = sv = Services(self)
         m, p = self.missions, self.params
         self._handlers: dict[str, Callable] = {  # message type -> handler(link, peer, msg)
             "HEARTBEAT": sv.on_heartbeat,
@@ -140,6 +142,7 @@ class GcsServer:
             "FILE_TRANSFER_PROTOCOL": sv.on_ftp,
             "REQUEST_DATA_STREAM": sv.on_request_data_stream,
             "SETUP_SIGNING": sv.on_setup_signing,
+            **{name: sv.on_log for name in LOG_MESSAGES},
         }
         commander.changed = True  # PX4 starts with a heartbeat; so do we, at the first tick
 
@@ -154,6 +157,16 @@ class GcsServer:
     def close(self) -> None:
         for link in self.links:
             link.close()
+
+    def rebind(self, commander: Commander, core: Telemetry) -> None:
+        """The host restarted its flight software (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN): talk to the
+        new commander and core; file transfers end (as a rebooting PX4's), a HEARTBEAT goes out."""
+        self.commander = commander
+        self.core = core
+        self.services.reset()
+        self._home_sent_version = -1
+        self._mission_sent = (-1, -1)
+        commander.changed = True
 
     def extra_comm_errors(self) -> int:
         """Bad datagrams counted by the host on its other links (0 without a hook)."""
@@ -361,6 +374,8 @@ class GcsServer:
                     if nxt is None or due < nxt:
                         nxt = due
             self._next_stream_us = nxt if nxt is not None else now_us + NEW_CLOCK_US
+        if self.services.active:  # file transfers, within their budgets (services.py)
+            self.services.pump()
         if now_us >= self._next_slow_us:
             self._next_slow_us = now_us + SLOW_TICK_US
             self._slow_timers()

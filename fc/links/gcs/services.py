@@ -1,32 +1,66 @@
 """The small services of the link: ground-station heartbeats (data-link loss), SET_MODE (old QGC),
-offboard setpoints, TIMESYNC, SETUP_SIGNING, and the FTP stub (answers at once, so MAVProxy's
-parameter download falls back to PARAM_REQUEST_LIST without waiting for FTP time-outs)."""
+offboard setpoints, TIMESYNC, SETUP_SIGNING, and the file services: MAVLink FTP
+(fc/links/ftp.py: the log directory and the component metadata) and log download
+(fc/links/logdl.py), one server of each per peer, created at the peer's first request.
+
+Budgets (docs/GCS-SERVICES.md, "Wiring"): a request is answered with at most FTP_BUDGET /
+LOG_BUDGET packets at once; the rest of a burst or a log stream goes out from :meth:`Services.pump`,
+which the server calls every tick while a transfer runs, with the same packet budget per peer
+and at most TICK_BUDGET_S of wall time per tick and SHARE of the wall clock overall. A download
+therefore never runs inside the control step (ticks come after the step's reply) and never takes
+more than a tenth of the process's time, at any --speed; its rate is then set by the wall clock
+(about 0.5 MB/s over FTP, 0.35 MB/s of LOG_DATA on this machine), as the ground station's is.
+"""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as ML
 
 from fc import signing as SG
+from fc.links.ftp import FtpServer, VirtualFS
+from fc.links.logdl import LogServer
 from fc.modes import SEV_NOTICE, SEV_WARNING, mode_of_custom
 
 if TYPE_CHECKING:  # pragma: no cover
     from .server import GcsServer
 
-# MAVLink FTP (mavlink.io/en/services/ftp.html): header offsets, opcodes, NAK errors
-FTP_PAYLOAD_LEN = 251
-FTP_HEADER_LEN = 12
-FTP_OP_TERMINATE_SESSION, FTP_OP_RESET_SESSIONS = 1, 2
-FTP_OP_LIST_DIRECTORY, FTP_OP_OPEN_FILE_RO, FTP_OP_OPEN_FILE_WO, FTP_OP_CALC_CRC32 = 3, 4, 11, 14
-FTP_OP_READ_FILE = 5
-FTP_OP_ACK, FTP_OP_NAK = 128, 129
-FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
-FTP_FILE_OPS = (FTP_OP_LIST_DIRECTORY, FTP_OP_OPEN_FILE_RO, 6, 10)  # 6 CreateFile, 10 RemoveDirectory
+FTP_BUDGET = 8  # FILE_TRANSFER_PROTOCOL packets per peer per call (about 44 us each)
+LOG_BUDGET = 16  # LOG_ENTRY / LOG_DATA per peer per call (about 23 us each)
+TICK_BUDGET_S = 0.0005  # wall time the transfers may take in one tick
+SHARE = 0.2  # ... and over time: at most this share of the wall clock
+LOG_MESSAGES = ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE")
 
+
+@dataclass
+class GcsHost:
+    """What the host gives the link besides the commander and the core (all optional).
+
+    ``vfs``: the MAVLink FTP root (the daemon maps /log and /etc/extras); ``metadata``: the
+    component metadata (fc.param_metadata.ComponentMetadata: COMPONENT_METADATA 397);
+    ``log_dir`` / ``active_log``: the ULog directory served by LOG_* and the file being written;
+    ``param_saver``: fc.paramfile.ParamSaver (MAV_CMD_PREFLIGHT_STORAGE); ``battery``: the
+    BatteryStatus (BATTERY_STATUS, SYS_STATUS); ``on_reboot``: the restart of the flight software
+    (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN p1 1), called after the command's ACK."""
+
+    vfs: VirtualFS | None = None
+    metadata: Any = None
+    log_dir: Any = None
+    active_log: Callable[[], Any] | None = None
+    param_saver: Any = None
+    battery: Any = None
+    on_reboot: Callable[[], None] | None = None
 
 class Services:
     def __init__(self, server: GcsServer):
         self.s = server
+        self.vfs = server.host.vfs if server.host.vfs is not None else VirtualFS()
+        self.active: dict[int, tuple] = {}  # id(peer) -> (link, peer) with a transfer running
+        self._credit = TICK_BUDGET_S  # wall seconds the transfers may still take (SHARE refills it)
+        self._last = time.perf_counter()
 
     def on_heartbeat(self, link, peer, msg) -> None:
         if msg.type != ML.MAV_TYPE_GCS and msg.autopilot != ML.MAV_AUTOPILOT_INVALID:
@@ -50,23 +84,68 @@ class Services:
     def on_request_data_stream(self, link, peer, msg) -> None:
         pass  # MAVProxy asks for streams: ignored, they are on by default
 
+    # -- file services: MAVLink FTP and log download, one server per peer --------------------------
     def on_ftp(self, link, peer, msg) -> None:
-        """No MAVFTP server here: an ACK for session ends, NAK FileNotFound / UnknownCommand for
-        everything else, at once."""
-        p = bytes(msg.payload)
-        if len(p) < FTP_HEADER_LEN:
+        """FILE_TRANSFER_PROTOCOL -> the peer's FtpServer; replies to the peer, addressed to it
+        (MAVSDK, QGC and MAVProxy drop replies with other target ids)."""
+        ftp = peer.ftp
+        if ftp is None:
+            ftp = peer.ftp = FtpServer(self.vfs)
+        self._send_ftp(link, peer, ftp.handle(bytes(msg.payload), FTP_BUDGET))
+        if ftp.busy:
+            self.active[id(peer)] = (link, peer)
+
+    def on_log(self, link, peer, msg) -> None:
+        """LOG_REQUEST_LIST / _DATA / _END / LOG_ERASE -> the peer's LogServer."""
+        logs = peer.logs
+        if logs is None:
+            h = self.s.host
+            logs = peer.logs = LogServer(h.log_dir, active_file=h.active_log or (lambda: None),
+                                         erase_allowed=lambda: not self.s.commander.armed)
+        for m in logs.handle(msg, LOG_BUDGET):
+            self.s.send(link, m, peer.addr)
+        if logs.busy:
+            self.active[id(peer)] = (link, peer)
+
+    def _send_ftp(self, link, peer, payloads) -> None:
+        send, enc = self.s.send, link.enc
+        for pl in payloads:
+            send(link, enc.file_transfer_protocol_encode(0, peer.sysid, peer.compid, pl), peer.addr)
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.active)
+
+    def pump(self) -> None:
+        """Continue the running transfers (bursts, log streams, listings), within the budgets."""
+        pc = time.perf_counter
+        t0 = pc()
+        credit = min(self._credit + (t0 - self._last) * SHARE, TICK_BUDGET_S)
+        self._last = t0
+        if credit <= 0.0:
+            self._credit = credit
             return
-        seq = p[0] | (p[1] << 8)
-        session, opcode = p[2], p[3]
-        nxt = ((seq + 1) & 0xFF, ((seq + 1) >> 8) & 0xFF)
-        if opcode in (FTP_OP_TERMINATE_SESSION, FTP_OP_RESET_SESSIONS):
-            reply = bytes([*nxt, session, FTP_OP_ACK, 0, opcode, 0, 0, 0, 0, 0, 0])
-        else:
-            err = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_FILE_OPS else FTP_ERR_UNKNOWN_COMMAND
-            reply = bytes([*nxt, session, FTP_OP_NAK, 1, opcode, 0, 0, 0, 0, 0, 0, err])
-        self.s.send(link, link.enc.file_transfer_protocol_encode(0, peer.sysid, peer.compid,
-                                                                 reply + bytes(FTP_PAYLOAD_LEN - len(reply))),
-                    peer.addr)
+        end = t0 + credit
+        for key, (link, peer) in list(self.active.items()):
+            ftp, logs = peer.ftp, peer.logs
+            if ftp is not None and ftp.busy:
+                self._send_ftp(link, peer, ftp.pump(FTP_BUDGET))
+            if logs is not None and logs.busy:
+                for m in logs.pump(LOG_BUDGET):
+                    self.s.send(link, m, peer.addr)
+            if not ((ftp is not None and ftp.busy) or (logs is not None and logs.busy)) \
+                    or link.peers.get(peer.addr) is not peer:  # done, or the peer was dropped
+                del self.active[key]
+            if pc() > end:
+                break
+        self._credit = credit - (pc() - t0)
+
+    def reset(self) -> None:
+        """Close every peer's FTP sessions and log transfers (a restart of the flight software)."""
+        for link in self.s.links:
+            for peer in link.peers.values():
+                peer.close_services()
+        self.active.clear()
 
     def on_setup_signing(self, link, peer, msg) -> None:
         """SETUP_SIGNING (256): honoured only on a link that is signed (this message passed its

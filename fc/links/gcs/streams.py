@@ -38,13 +38,14 @@ DEFAULT_RATES_HZ = {
     ML.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 10.0,  # MASS_EST
     ML.MAVLINK_MSG_ID_HOME_POSITION: 0.5,  # and at once on change and on request (PX4 streams it too)
     ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
+    ML.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,  # PX4's default on a GCS link too
 }
 
 CAPABILITIES = (ML.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | ML.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | ML.MAV_PROTOCOL_CAPABILITY_MISSION_INT | ML.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | ML.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | ML.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ML.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY | ML.MAV_PROTOCOL_CAPABILITY_FTP)
 # flight_sw_version (PX4 encoding major<<24 | minor<<16 | patch<<8 | type): the PX4 interface this
 # autopilot implements, 1.15.0 release -- QGroundControl warns below 1.4.1 ("unsupported
 # version") and MAVSDK / QGC decide PX4 behaviours on it; our own version (0.1.0) is in
@@ -65,6 +66,9 @@ CONTROL_BITS = (ML.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | ML.MAV_SYS_STATU
 AHRS_BIT = ML.MAV_SYS_STATUS_AHRS
 GEOFENCE_BIT = ML.MAV_SYS_STATUS_GEOFENCE
 PREARM_BIT = ML.MAV_SYS_STATUS_PREARM_CHECK
+BATTERY_BIT = ML.MAV_SYS_STATUS_SENSOR_BATTERY
+BAT_CELLS = 10  # BATTERY_STATUS.voltages (cells 11..14 in voltages_ext)
+INT16_UNKNOWN = 32767  # BATTERY_STATUS.temperature: unknown
 
 
 def i32(v: float) -> int:
@@ -121,6 +125,7 @@ class Streams:
             ML.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self.mass_est,
             ML.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
+            ML.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery_status,
         }
         self._drop_base = (0, 0)  # (packets, errors) at the last SYS_STATUS: drop_rate of the interval
         self._drop_rate = 0
@@ -179,9 +184,38 @@ class Streams:
         es = s.core.estimator_status()
         sensor = es.rejected + es.gps_rejected  # errors_count4: sensor samples rejected
         # errors_count2: commands / setpoints / params refused for their values
-        # load 0, battery unknown (voltage UINT16_MAX, current -1, remaining -1)
-        return link.enc.sys_status_encode(present, enabled, healthy, 0, UINT16_UNKNOWN, -1, -1, self._drop_rate,
+        # load 0; the battery as PX4 reports it (voltage mV, current cA or -1, remaining % or -1);
+        # healthy below the critical level (PX4's battery check fails from CRITICAL up)
+        b = s.host.battery
+        mv, ca, pct = UINT16_UNKNOWN, -1, -1
+        if b is not None and b.connected:
+            present |= BATTERY_BIT
+            enabled |= BATTERY_BIT
+            if b.warning < 2:
+                healthy |= BATTERY_BIT
+            mv = u16(b.voltage_v * 1000.0)
+            ca = i16(b.current_a * 100.0) if b.current_a >= 0.0 else -1
+            pct = max(0, min(100, int(round(b.remaining * 100.0)))) if b.remaining == b.remaining else -1
+        return link.enc.sys_status_encode(present, enabled, healthy, 0, mv, ca, pct, self._drop_rate,
                                           u16(bad), u16(sig), u16(vs.refused), u16(flood), u16(sensor))
+
+    def battery_status(self, link):
+        """BATTERY_STATUS as PX4's stream fills it: id 0, every cell the average cell voltage (mV),
+        the other slots UINT16_MAX (MAVSDK sums the cells it is given), current cA (-1 unknown),
+        consumed mAh (-1 unknown), remaining %, charge_state from the warning level."""
+        b = self.s.host.battery
+        if b is None or not b.connected:
+            return None
+        n = max(1, min(BAT_CELLS + 4, int(b.cell_count)))
+        cell = u16(b.cell_voltage_v * 1000.0)
+        cells = [cell if i < n else UINT16_UNKNOWN for i in range(BAT_CELLS)]
+        ext = [cell if BAT_CELLS + i < n else 0 for i in range(4)]
+        ca = i16(b.current_a * 100.0) if b.current_a >= 0.0 else -1
+        mah = i32(b.discharged_mah) if b.discharged_mah >= 0.0 else -1
+        pct = max(0, min(100, int(round(b.remaining * 100.0)))) if b.remaining == b.remaining else -1
+        tr = int(b.time_remaining_s) if math.isfinite(b.time_remaining_s) and b.time_remaining_s > 0 else 0
+        return link.enc.battery_status_encode(0, ML.MAV_BATTERY_FUNCTION_ALL, ML.MAV_BATTERY_TYPE_LIPO, INT16_UNKNOWN,
+                                              cells, ca, mah, -1, pct, max(tr, 0), int(b.charge_state), ext)
 
     def gps_raw_int(self, link):
         s = self.s
