@@ -49,9 +49,9 @@ def _mode(hb) -> tuple[int, int]:
 def test_battery_failsafe_metadata_and_log_download_with_mavsdk(sitl, tmp_path):
     logs = tmp_path / "logs"
     mav_port = free_port()
-    s = sitl(duration=600.0, speed=4.0, fc_args=[
+    s = sitl(duration=600.0, speed=3.0, fc_args=[
         "--gcs", f"udp:127.0.0.1:{mav_port}", "--log-dir", str(logs), "--status-interval", "0",
-        "--param", "SIM_BAT_DRAIN=40", "--param", "SIM_BAT_MIN_PCT=2", "--param", "COM_LOW_BAT_ACT=3"])
+        "--param", "SIM_BAT_DRAIN=24", "--param", "SIM_BAT_MIN_PCT=2", "--param", "COM_LOW_BAT_ACT=3"])
     c = s.gcs
     # the battery before arming: full, 4 cells of BAT1_V_CHARGED, and in SYS_STATUS
     b0 = c.recv_match("BATTERY_STATUS", 5.0)
@@ -62,7 +62,7 @@ def test_battery_failsafe_metadata_and_log_download_with_mavsdk(sitl, tmp_path):
     assert ss.voltage_battery == 16200 and ss.battery_remaining == 100, ss
     assert ss.onboard_control_sensors_present & bat and ss.onboard_control_sensors_health & bat
     _arm_takeoff(c, 1.0, s.describe())
-    # MAVSDK meanwhile: telemetry.battery twice (3 s of wall time = 12 s of drain apart), and the
+    # MAVSDK meanwhile: telemetry.battery twice (3 s of wall time = 9 s of drain apart), and the
     # parameter metadata (COMPONENT_METADATA -> FTP -> component_general.json.xz -> parameters.json.xz)
     got: dict = {}
     mavsdk = threading.Thread(target=lambda: got.update(
@@ -150,7 +150,8 @@ def _int32(m) -> int:
     return struct.unpack("<i", struct.pack("<f", m.param_value))[0]
 
 
-def _file_has(path, want: dict, timeout: float = 5.0) -> dict:
+def _file_has(c, path, want: dict, timeout: float = 5.0) -> dict:
+    """Wait (reading the link meanwhile) until the parameter file holds ``want`` (None: absent)."""
     end = time.monotonic() + timeout
     table: dict = {}
     while time.monotonic() < end:
@@ -160,7 +161,7 @@ def _file_has(path, want: dict, timeout: float = 5.0) -> dict:
             table = {}
         if all((table.get(k) == v) if v is not None else k not in table for k, v in want.items()):
             return table
-        time.sleep(0.1)
+        c.drain(0.1)
     raise AssertionError(f"{path}: {table} lacks {want}")
 
 
@@ -169,7 +170,7 @@ def test_parameters_persist_reset_and_reboot(procs, gcs_client, tmp_path):
     def start():
         hil, gport = free_port(), free_port()
         c = gcs_client(gport)
-        sim = start_sim(procs, f"udp:127.0.0.1:{hil}", "--speed", "0", "--duration", "0")
+        sim = start_sim(procs, f"udp:127.0.0.1:{hil}", "--speed", "5", "--duration", "0")
         fc = procs("fc", "fc.cli", "--sitl", "--sim", f"udp:127.0.0.1:{hil}", "--gcs", f"udp:127.0.0.1:{gport}",
                    "--status-interval", "0", "--param", "ASMC_GAMMA=0.2", cwd=tmp_path)
         assert c.wait_heartbeat(20.0) is not None, fc.describe()
@@ -183,7 +184,7 @@ def test_parameters_persist_reset_and_reboot(procs, gcs_client, tmp_path):
     c.mav.param_set_send(1, 1, b"COM_LOW_BAT_ACT", struct.unpack("<f", struct.pack("<i", 2))[0],
                          ML.MAV_PARAM_TYPE_INT32)
     assert c.recv_match("PARAM_VALUE", 3.0, lambda m: m.param_id == "COM_LOW_BAT_ACT") is not None
-    table = _file_has(pfile, {"MIS_TAKEOFF_ALT": 2.5, "COM_LOW_BAT_ACT": 2, "ASMC_GAMMA": None, "MAV_SYS_ID": None})
+    table = _file_has(c, pfile, {"MIS_TAKEOFF_ALT": 2.5, "COM_LOW_BAT_ACT": 2, "ASMC_GAMMA": None, "MAV_SYS_ID": None})
     assert isinstance(table["COM_LOW_BAT_ACT"], int)
     # AUTOPILOT_VERSION says FTP; MAVProxy's packed parameters are FileNotFound at once
     c.mav.command_long_send(1, 1, ML.MAV_CMD_REQUEST_MESSAGE, 0, ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
@@ -224,7 +225,7 @@ def test_parameters_persist_reset_and_reboot(procs, gcs_client, tmp_path):
     assert ack is not None and ack.result == ML.MAV_RESULT_ACCEPTED
     m = c.recv_match("PARAM_VALUE", 3.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT")
     assert m is not None and m.param_value == 1.0
-    _file_has(pfile, {"MIS_TAKEOFF_ALT": None, "COM_LOW_BAT_ACT": None})
+    _file_has(c, pfile, {"MIS_TAKEOFF_ALT": None, "COM_LOW_BAT_ACT": None})
     assert _int32(_param(c, "MAV_SYS_ID")) == 1
     assert fc.stop(signal.SIGTERM) == 0
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".fc-params")]  # no temp file left

@@ -193,6 +193,11 @@ class GcsServer:
         if sg is not None:
             sg.after_send(link.enc)
         link.enc.seq = (link.enc.seq + 1) % 256
+        self.send_frame(link, buf, dest)
+
+    def send_frame(self, link: GcsLink, buf: bytes, dest: tuple | None = None) -> None:
+        """Send a packed frame (``link.enc``'s sequence number already used) to ``dest`` or to every
+        destination of the link."""
         for d in ([dest] if dest is not None else link.destinations()):
             try:
                 link.sock.sendto(buf, d)

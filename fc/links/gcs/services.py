@@ -13,6 +13,7 @@ more than a tenth of the process's time, at any --speed; its rate is then set by
 """
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from pymavlink.dialects.v20 import common as ML
 
 from fc import signing as SG
 from fc.links.ftp import FtpServer, VirtualFS
+from fc.links.hil.fastpath import crc16
 from fc.links.logdl import LogServer
 from fc.modes import SEV_NOTICE, SEV_WARNING, mode_of_custom
 
@@ -31,8 +33,30 @@ if TYPE_CHECKING:  # pragma: no cover
 FTP_BUDGET = 8  # FILE_TRANSFER_PROTOCOL packets per peer per call (about 44 us each)
 LOG_BUDGET = 16  # LOG_ENTRY / LOG_DATA per peer per call (about 23 us each)
 TICK_BUDGET_S = 0.0005  # wall time the transfers may take in one tick
-SHARE = 0.2  # ... and over time: at most this share of the wall clock
+SHARE = 0.1  # ... and over time: at most this share of the wall clock
 LOG_MESSAGES = ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE")
+
+# The bulk of a transfer, LOG_DATA and FILE_TRANSFER_PROTOCOL, is framed here (MAVLink 2, unsigned,
+# byte for byte what pymavlink's pack gives: tests/test_services_sitl.py) in about 3 us instead of
+# pymavlink's 21 us; a signed link takes pymavlink's path (the signature)
+_HDR = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid
+_CRC = struct.Struct("<H")
+_LOG_DATA = struct.Struct("<IHB90s")  # wire order: ofs, id, count, data
+_FTP = struct.Struct("<BBB251s")  # target_network, target_system, target_component, payload
+_LOG_DATA_ID = bytes((ML.MAVLINK_MSG_ID_LOG_DATA & 0xFF, ML.MAVLINK_MSG_ID_LOG_DATA >> 8, 0))
+_FTP_ID = bytes((ML.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL & 0xFF, ML.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL >> 8, 0))
+_LOG_DATA_EXTRA = bytes((ML.MAVLink_log_data_message.crc_extra,))
+_FTP_EXTRA = bytes((ML.MAVLink_file_transfer_protocol_message.crc_extra,))
+
+
+def frame_v2(enc, id3: bytes, extra: bytes, payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame from ``enc`` (a pymavlink MAVLink: its ids; its sequence number
+    is used and advanced): the payload's trailing zeros trimmed (one kept), CRC with crc_extra."""
+    payload = payload.rstrip(b"\0") or b"\0"
+    seq = enc.seq
+    enc.seq = (seq + 1) & 0xFF
+    body = _HDR.pack(len(payload), 0, 0, seq, enc.srcSystem, enc.srcComponent) + id3 + payload
+    return b"\xfd" + body + _CRC.pack(crc16(body + extra, 0xFFFF))
 
 
 @dataclass
@@ -102,15 +126,27 @@ class Services:
             h = self.s.host
             logs = peer.logs = LogServer(h.log_dir, active_file=h.active_log or (lambda: None),
                                          erase_allowed=lambda: not self.s.commander.armed)
-        for m in logs.handle(msg, LOG_BUDGET):
-            self.s.send(link, m, peer.addr)
+        self._send_logs(link, peer, logs.handle(msg, LOG_BUDGET))
         if logs.busy:
             self.active[id(peer)] = (link, peer)
 
     def _send_ftp(self, link, peer, payloads) -> None:
-        send, enc = self.s.send, link.enc
+        s, enc, addr = self.s, link.enc, peer.addr
+        if link.signing is not None:
+            for pl in payloads:
+                s.send(link, enc.file_transfer_protocol_encode(0, peer.sysid, peer.compid, pl), addr)
+            return
         for pl in payloads:
-            send(link, enc.file_transfer_protocol_encode(0, peer.sysid, peer.compid, pl), peer.addr)
+            s.send_frame(link, frame_v2(enc, _FTP_ID, _FTP_EXTRA, _FTP.pack(0, peer.sysid, peer.compid, pl)), addr)
+
+    def _send_logs(self, link, peer, msgs) -> None:
+        s, enc, addr = self.s, link.enc, peer.addr
+        for m in msgs:
+            if link.signing is None and type(m) is ML.MAVLink_log_data_message:
+                s.send_frame(link, frame_v2(enc, _LOG_DATA_ID, _LOG_DATA_EXTRA,
+                                            _LOG_DATA.pack(m.ofs, m.id, m.count, bytes(m.data))), addr)
+            else:
+                s.send(link, m, addr)
 
     @property
     def busy(self) -> bool:
@@ -131,8 +167,7 @@ class Services:
             if ftp is not None and ftp.busy:
                 self._send_ftp(link, peer, ftp.pump(FTP_BUDGET))
             if logs is not None and logs.busy:
-                for m in logs.pump(LOG_BUDGET):
-                    self.s.send(link, m, peer.addr)
+                self._send_logs(link, peer, logs.pump(LOG_BUDGET))
             if not ((ftp is not None and ftp.busy) or (logs is not None and logs.busy)) \
                     or link.peers.get(peer.addr) is not peer:  # done, or the peer was dropped
                 del self.active[key]
