@@ -11,7 +11,7 @@
     python -m bench.services [--repeat N] [--duration S] [--cpu auto|none|N]
 
 Both processes of a run on one CPU as in ``make bench`` (bench/sitl.py); the download client in
-this process, unpinned.
+this process, on the other CPUs (what the client costs is not the fc's).
 """
 from __future__ import annotations
 
@@ -41,20 +41,30 @@ def _run(duration_s: float, cpu, *, log_ab: bool = False, download: bool = False
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args, sim_args=["--quiet"],
                           log_dir=str(logs) if (log_ab or download) else None, cpu=cpu)
         got = {"bytes": 0, "s": 0.0}
-        with stack:
-            _take_off(stack)
-            stop = threading.Event()
-            th = None
-            if download:
-                th = threading.Thread(target=_download, args=(stack.gcs_url, stop, got), daemon=True)
-                th.start()
-            stack.wait_sim(timeout_s=duration_s * 3 + 60)
-            stop.set()
-            if th is not None:
-                th.join(10.0)
-        st = json.loads(stats.read_text())
-        st["download"] = got
-        return st
+        mine = os.sched_getaffinity(0)
+        if download and cpu is not None and len(mine) > 1:
+            os.sched_setaffinity(0, mine - {cpu})  # the client off the pair's CPU (it is not the fc's cost)
+        try:
+            return _flight(stack, duration_s, download, got, stats)
+        finally:
+            os.sched_setaffinity(0, mine)
+
+
+def _flight(stack: SitlStack, duration_s: float, download: bool, got: dict, stats: Path) -> dict:
+    with stack:
+        _take_off(stack)
+        stop = threading.Event()
+        th = None
+        if download:
+            th = threading.Thread(target=_download, args=(stack.gcs_url, stop, got), daemon=True)
+            th.start()
+        stack.wait_sim(timeout_s=duration_s * 3 + 60)
+        stop.set()
+        if th is not None:
+            th.join(10.0)
+    st = json.loads(stats.read_text())
+    st["download"] = got
+    return st
 
 
 def _download(url: str, stop: threading.Event, got: dict) -> None:

@@ -401,9 +401,9 @@ def _v_actuator_motors(src: Any, t: int) -> tuple:
 
 
 def _v_vehicle_status(src: Any, t: int) -> tuple:
-    vs = src.commander.vehicle_status()
-    nav = NAV_STATE.get(vs.custom_mode, 4)
-    return (t, 2 if vs.armed else 1, nav, nav, 1, 1, vs.system_status == 5, 2, int(src.store.get("MAV_SYS_ID")), 1)
+    c = src.commander
+    nav = NAV_STATE.get(c.custom_mode, 4)
+    return (t, 2 if c.armed else 1, nav, nav, 1, 1, c.system_status == 5, 2, int(src.store.get("MAV_SYS_ID")), 1)
 
 
 def _v_battery_status(src: Any, t: int) -> tuple:

@@ -4,8 +4,9 @@ and a pymavlink ground-station client.
 Every process is started with ``sys.executable -m ...`` in its own session, its stdout and stderr
 go to files under the test's tmp_path (never pipes: a full pipe would block the process), and it
 is stopped by PID at teardown, also when the test fails: SIGTERM, wait, then SIGKILL. An fc
-gets ``--param-file none`` unless the test names a parameter file (the fc runs in the
-repository: its default fc-params-N.toml would carry one test's parameters into the next).
+gets ``--param-file none`` unless the test names a parameter file or runs it in a directory of
+its own (``cwd``): in the repository its default fc-params-N.toml would carry one test's
+parameters into the next.
 """
 from __future__ import annotations
 

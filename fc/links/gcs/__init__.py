@@ -7,10 +7,12 @@
     commands.py  COMMAND_LONG / COMMAND_INT as a dispatch table
     params.py    the parameter protocol (mavlink_parameters)
     mission.py   the mission protocol (mavlink_mission)
-    services.py  heartbeat, SET_MODE, offboard setpoints, TIMESYNC, SETUP_SIGNING, FTP stub
+    services.py  heartbeat, SET_MODE, offboard setpoints, TIMESYNC, SETUP_SIGNING, and the file
+                 services (MAVLink FTP, log download; GcsHost: what the host gives them)
 """
 from .link import LinkConfig, instance_links
 from .server import GcsServer, Telemetry
+from .services import GcsHost
 from .streams import DEFAULT_RATES_HZ
 
-__all__ = ["DEFAULT_RATES_HZ", "GcsServer", "LinkConfig", "Telemetry", "instance_links"]
+__all__ = ["DEFAULT_RATES_HZ", "GcsHost", "GcsServer", "LinkConfig", "Telemetry", "instance_links"]
