@@ -690,7 +690,8 @@ class Daemon:
         g = self.gcs
         if g is not None:
             d["gcs"] = {**dict(g.stats), "rx_datagrams": g.rx_datagrams, "errors": dict(g.errors),
-                        "refused": self.commander.refused}  # hostile values refused
+                        "refused": self.commander.refused,  # hostile values refused
+                        "transfer_s": round(g.services.pump_s, 3)}  # wall time of FTP / log transfers
         d["failsafes"] = list(self.commander.fs.history)
         if self._ab_ns:
             sps = {k: (v[0] / (v[1] * 1e-9) if v[1] else 0.0) for k, v in self._ab.items()}

@@ -85,6 +85,7 @@ class Services:
         self.active: dict[int, tuple] = {}  # id(peer) -> (link, peer) with a transfer running
         self._credit = TICK_BUDGET_S  # wall seconds the transfers may still take (SHARE refills it)
         self._last = time.perf_counter()
+        self.pump_s = 0.0  # wall time spent sending transfers from pump() (stats)
 
     def on_heartbeat(self, link, peer, msg) -> None:
         if msg.type != ML.MAV_TYPE_GCS and msg.autopilot != ML.MAV_AUTOPILOT_INVALID:
@@ -173,7 +174,9 @@ class Services:
                 del self.active[key]
             if pc() > end:
                 break
-        self._credit = credit - (pc() - t0)
+        took = pc() - t0
+        self._credit = credit - took
+        self.pump_s += took
 
     def reset(self) -> None:
         """Close every peer's FTP sessions and log transfers (a restart of the flight software)."""
