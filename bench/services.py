@@ -127,6 +127,7 @@ def measure(repeat: int = 3, duration_s: float = 60.0, cpu="auto", only: str = "
         return {"steps_per_s": round(statistics.median(r["steps_per_s"] for r in rs)),
                 "latency_p50_us": statistics.median(r["latency_us"]["p50"] for r in rs),
                 "latency_p99_us": statistics.median(r["latency_us"]["p99"] for r in rs),
+                "runs_steps_per_s": [round(r["steps_per_s"]) for r in rs],
                 "runs_p99_us": [r["latency_us"]["p99"] for r in rs],
                 "transfer_share_pct": [round(100 * r["gcs"]["transfer_s"] / r["wall_s"], 1) for r in rs]}
 
