@@ -229,3 +229,25 @@ def test_parameters_persist_reset_and_reboot(procs, gcs_client, tmp_path):
     assert _int32(_param(c, "MAV_SYS_ID")) == 1
     assert fc.stop(signal.SIGTERM) == 0
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".fc-params")]  # no temp file left
+
+
+def test_a_bad_parameter_file_is_one_line_and_exit_2(procs, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("MIS_TAKEOFF_ALT = = 3\n")
+    for arg, words in ((str(bad), "not a TOML parameter file"), (str(tmp_path / "no" / "x.toml"), "does not exist")):
+        p = procs("fc", "fc.cli", "--sitl", "--sim", "udp:127.0.0.1:9", "--param-file", arg)
+        assert p.wait(20) == 2
+        err = p.err().strip().splitlines()
+        assert len(err) == 1 and words in err[0] and "Traceback" not in p.err(), err
+    good = tmp_path / "odd.toml"  # entries it cannot use: one warning each, and the fc starts
+    good.write_text("NO_SUCH_PARAM = 1\nMIS_TAKEOFF_ALT = 999\nMPC_LAND_SPEED = 0.5\n")
+    p = procs("fc", "fc.cli", "--sitl", "--sim", f"udp:127.0.0.1:{free_port()}", "--gcs",
+              f"udp:127.0.0.1:{free_port()}", "--param-file", str(good))
+    end = time.monotonic() + 15
+    while "parameters persist" not in p.out() and time.monotonic() < end:
+        time.sleep(0.1)
+    assert p.alive() and "parameters persist in" in p.out() and "(1 loaded)" in p.out(), p.describe()
+    warns = [ln for ln in p.err().splitlines() if "warning" in ln]
+    assert len(warns) == 2 and "NO_SUCH_PARAM" in warns[0] + warns[1] and "MIS_TAKEOFF_ALT" in warns[0] + warns[1]
+    assert p.stop() == 0
+    assert tomllib.loads(good.read_text()) == {"NO_SUCH_PARAM": 1, "MIS_TAKEOFF_ALT": 999, "MPC_LAND_SPEED": 0.5}
