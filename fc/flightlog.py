@@ -363,6 +363,15 @@ def _v_local_position(src: Any, t: int) -> tuple:
             -e.az_up, e.yaw, e.attitude_valid, glob, glob, lat, lon, alt)
 
 
+def _v_global_position(src: Any, t: int) -> tuple | None:
+    e = src.core.est
+    f = src.commander.frame  # the estimator's origin (None before the first fix)
+    if f is None or not e.pos_valid:
+        return None
+    lat, lon, alt = f.to_global(e.x, e.y, e.z)
+    return (t, t, lat, lon, alt)
+
+
 def _v_local_position_setpoint(src: Any, t: int) -> tuple:
     core = src.core
     if not core.flying:
@@ -458,6 +467,9 @@ PX4_TOPICS: tuple[Px4TopicSpec, ...] = (
         (_F, "az"), (_F, "heading"), (_B, "heading_good_for_control"), (_B, "xy_global"), (_B, "z_global"),
         ("double", "ref_lat"), ("double", "ref_lon"), (_F, "ref_alt")),
         _v_local_position, "the estimate, NED from the local origin; az from the measured vertical acceleration"),
+    Px4TopicSpec("vehicle_global_position", 200_000, (
+        (_U64, "timestamp"), (_U64, "timestamp_sample"), ("double", "lat"), ("double", "lon"), (_F, "alt")),
+        _v_global_position, "the estimate as latitude, longitude (deg) and altitude AMSL (m): Flight Review's map"),
     Px4TopicSpec("vehicle_local_position_setpoint", 100_000, (
         (_U64, "timestamp"), (_F, "x"), (_F, "y"), (_F, "z"), (_F, "yaw"), (_F, "yawspeed"), (_F, "vx"), (_F, "vy"),
         (_F, "vz"), ("float[3]", "acceleration"), ("float[3]", "thrust")),

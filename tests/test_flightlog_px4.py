@@ -29,6 +29,9 @@ PX4_MSG = {
         float32 dist_bottom; float32 dist_bottom_var; bool dist_bottom_valid; uint8 dist_bottom_sensor_bitfield;
         float32 eph; float32 epv; float32 evh; float32 evv; bool dead_reckoning; float32 vxy_max;
         float32 vz_max; float32 hagl_min; float32 hagl_max""",
+    "vehicle_global_position": """uint64 timestamp; uint64 timestamp_sample; float64 lat; float64 lon; float32 alt;
+        float32 alt_ellipsoid; float32 delta_alt; uint8 lat_lon_reset_counter; uint8 alt_reset_counter; float32 eph;
+        float32 epv; float32 terrain_alt; bool terrain_alt_valid; bool dead_reckoning""",
     "vehicle_local_position_setpoint": """uint64 timestamp; float32 x; float32 y; float32 z; float32 yaw;
         float32 yawspeed; float32 vx; float32 vy; float32 vz; float32[3] acceleration; float32[3] jerk;
         float32[3] thrust""",
@@ -141,6 +144,8 @@ def test_px4_topics_read_as_px4s(tmp_path):
     bat = logged["battery_status"].data
     assert bat["remaining"][0] == 1.0 and bat["remaining"][-1] < 1.0 and bat["cell_count"][-1] == 4
     assert abs(bat["voltage_v"][-1] - r.stack.battery_status.voltage_v) < 0.05
+    gp = logged["vehicle_global_position"].data
+    assert abs(gp["lat"][-1] - r.stack.core.gps.lat_deg) < 1e-5 and abs(gp["alt"][-1] - r.stack.core.gps.alt_m) < 0.5
     gps = logged["vehicle_gps_position"].data
     assert len(set(gps["timestamp_sample"].tolist())) == len(gps["timestamp_sample"])  # each fix once
     assert abs(gps["latitude_deg"][-1] - r.stack.core.gps.lat_deg) < 1e-6
