@@ -9,7 +9,7 @@ which the server calls every tick while a transfer runs, with the same packet bu
 and at most TICK_BUDGET_S of wall time per tick and SHARE of the wall clock overall. A download
 therefore never runs inside the control step (ticks come after the step's reply) and never takes
 more than a tenth of the process's time, at any --speed; its rate is then set by the wall clock
-(about 0.5 MB/s over FTP, 0.35 MB/s of LOG_DATA on this machine), as the ground station's is.
+(about 0.6 MB/s of LOG_DATA against the real fc on this machine), as the ground station's is.
 """
 from __future__ import annotations
 
@@ -30,14 +30,14 @@ from fc.modes import SEV_NOTICE, SEV_WARNING, mode_of_custom
 if TYPE_CHECKING:  # pragma: no cover
     from .server import GcsServer
 
-FTP_BUDGET = 8  # FILE_TRANSFER_PROTOCOL packets per peer per call (about 44 us each)
-LOG_BUDGET = 16  # LOG_ENTRY / LOG_DATA per peer per call (about 23 us each)
+FTP_BUDGET = 8  # FILE_TRANSFER_PROTOCOL packets per peer per call (about 4 us each + sendto)
+LOG_BUDGET = 16  # LOG_ENTRY / LOG_DATA per peer per call (likewise)
 TICK_BUDGET_S = 0.0005  # wall time the transfers may take in one tick
 SHARE = 0.1  # ... and over time: at most this share of the wall clock
 LOG_MESSAGES = ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE")
 
 # The bulk of a transfer, LOG_DATA and FILE_TRANSFER_PROTOCOL, is framed here (MAVLink 2, unsigned,
-# byte for byte what pymavlink's pack gives: tests/test_services_sitl.py) in about 3 us instead of
+# byte for byte what pymavlink's pack gives: tests/test_gcs_services.py) in about 2.3 us instead of
 # pymavlink's 21 us; a signed link takes pymavlink's path (the signature)
 _HDR = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid
 _CRC = struct.Struct("<H")
@@ -77,6 +77,7 @@ class GcsHost:
     param_saver: Any = None
     battery: Any = None
     on_reboot: Callable[[], None] | None = None
+
 
 class Services:
     def __init__(self, server: GcsServer):
