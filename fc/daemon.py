@@ -71,6 +71,7 @@ SIM_LOST_S = 1.0  # wall: no HIL_SENSOR this long -> the GCS link runs on the wa
 LOST_TICK_S = 0.02  # wall: GCS ticks while the simulator is lost (50 Hz)
 HIL_SUMMARY_S = 10.0  # wall: a STATUSTEXT summing up the HIL link's resends / duplicates / late samples
 LOG_FLUSH_S = 0.1  # wall: the flight log's buffer goes to its writer thread at least this often
+IDLE_PUMP_S = 0.004  # no sample for this long (wall): file transfers are pumped on the wall clock
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
@@ -144,7 +145,8 @@ def open_fds() -> int | None:
 class Daemon:
     """The fc process. Build with a vehicle model, a parameter store and a config; ``run()``."""
 
-    def __init__(self, vehicle, store, cfg: DaemonConfig, out=None, err=None):
+    def __init__(self, vehicle, store, cfg: DaemonConfig, out=None, err=None, saver=None):
+        """``saver``: the parameter file's fc.paramfile.ParamSaver (started; closed at shutdown)."""
         from fc.links.gcs import GcsServer
         from fc.stack import FlightStack
 
@@ -161,17 +163,22 @@ class Daemon:
         self.gcs = None
         self.logger = None
         self.stop = None
+        self.saver = saver
+        self._saver_error: str | None = None
         if cfg.log_dir:
             from fc.flightlog import FlightLogger
 
             # hand-offs to the writer every LOG_FLUSH_S of wall time: what a killed fc loses of its log
+            ints = {n for n in store.names() if store.definition(n).type == "INT32"}
             self.logger = FlightLogger(cfg.log_dir, params=store.as_dict(), flush_interval_s=LOG_FLUSH_S,
+                                       int_params=ints, px4=self.stack,
                                        info={"sim": str(cfg.sim), "mode": "lockstep" if self.lockstep else "realtime"})
             store.subscribe(self._log_param)
         try:
             self.gcs = GcsServer(cfg.gcs, self.commander, store, self.core, sysid=cfg.sysid,
                                  on_text=self._log_text if self.logger is not None else None,
-                                 comm_errors=self._hil_errors, inject_failure=self.stack.inject_failure)
+                                 comm_errors=self._hil_errors, inject_failure=self.stack.inject_failure,
+                                 host=self._gcs_host())
             self.link = hil.open_fc_link(cfg.sim, cfg.sysid)
         except BaseException:
             self._close_io()
@@ -228,6 +235,47 @@ class Daemon:
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
+
+    # -- issue 12: the link's file services, parameter storage and reboot -----------------------
+    def _gcs_host(self):
+        """MAVLink FTP (/log = --log-dir, /etc/extras = the parameter metadata), log download,
+        parameter storage, the battery, reboot (docs/GCS-SERVICES.md)."""
+        from fc.links.ftp import VirtualFS
+        from fc.links.gcs.services import GcsHost
+        from fc.param_metadata import ComponentMetadata
+
+        store = self.store
+        vfs = VirtualFS()
+        if self.cfg.log_dir:
+            vfs.add_dir("log", self.cfg.log_dir)
+        meta = ComponentMetadata([store.definition(n) for n in store.names()])  # the final registry
+        meta.install(vfs)
+        lg = self.logger
+        return GcsHost(vfs=vfs, metadata=meta, log_dir=self.cfg.log_dir,
+                       active_log=(lambda: lg.path) if lg is not None else None, param_saver=self.saver,
+                       battery=self.stack.battery_status, on_reboot=self._reboot)
+
+    def _reboot(self) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN p1 1 (disarmed): the flight software starts again in
+        this process (fc.stack.FlightStack.restart); sockets stay, a new flight log begins."""
+        self.stack.restart()
+        self.core, self.commander = self.stack.core, self.stack.commander
+        self.gcs.rebind(self.commander, self.core)
+        if self.logger is not None:
+            try:
+                self.logger.start_flight(self.now_us)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("flight log restart", exc)
+        self.say(f"reboot: flight software restarted ({self.stack.restarts})")
+
+    def _services_idle(self) -> None:
+        """File transfers while no sample comes (the simulator stopped or paused): the link's
+        budgeted pump, on the wall clock."""
+        if self.gcs.services.active and _monotonic() - self._last_sensor_wall > IDLE_PUMP_S:
+            try:
+                self.gcs.tick(self.now_us)
+            except Exception as exc:  # noqa: BLE001
+                self._fault("gcs tick", exc)
 
     # -- flight-log hooks: every STATUSTEXT sent and every parameter change, in simulated time --
     def _log_text(self, severity: int, text: str) -> None:
@@ -594,6 +642,12 @@ class Daemon:
             self._hil_summary(now)
         if self.cfg.sample_every_s > 0 and self.now_us >= self._next_series_us:
             self._series_sample()
+        sv = self.saver
+        if sv is not None and sv.error != self._saver_error:  # a failed parameter write: say it once
+            self._saver_error = sv.error
+            if sv.error:
+                self.warn(sv.error)
+                self.commander.event(4, sv.error)  # MAV_SEVERITY_WARNING
         self._rebuild_poller()  # a TCP (re)connect or drop changes the HIL socket
         due = min(self._next_hb, self._next_wait_msg, self._next_status, self._summary_at)
         if not self._sim_lost:
@@ -659,11 +713,15 @@ class Daemon:
                 poll, link_fd = self._poller.poll, self._link_fd  # housekeeping may rebuild them
             if now < sweep and link_fd >= 0 and on_hil(1):
                 continue  # a datagram from the simulator was there and is handled
+            wait = due - now
+            if wait > IDLE_PUMP_S and self.gcs.services.active:
+                wait = IDLE_PUMP_S  # a file transfer runs: come back to it while no sample comes
             try:  # (blocks until something is readable; returns at once if something is)
-                ev = poll(int((due - now) * 1000.0 + 0.999) if due > now else 0)
+                ev = poll(int(wait * 1000.0 + 0.999) if wait > 0 else 0)
             except (InterruptedError, ValueError, OSError):
                 continue
             sweep = mono() + SWEEP_S
+            self._services_idle()
             if ev:
                 if len(ev) == 1 and ev[0][0] == link_fd:
                     on_hil(1)
@@ -683,6 +741,7 @@ class Daemon:
                 now = time.monotonic()
                 due = self._housekeeping(now)
                 self._io_select(min((rem - spin_ns) * 1e-9, due - now, 0.5))
+                self._services_idle()
                 continue
             while pc() < deadline:  # short spin tail
                 pass
@@ -751,6 +810,11 @@ class Daemon:
             except Exception:  # noqa: BLE001
                 pass
         self._close_io()
+        if self.saver is not None:
+            try:
+                self.saver.close()  # writes a pending parameter change
+            except Exception as exc:  # noqa: BLE001
+                self._fault("parameter file", exc)
         if self.logger is not None:
             try:
                 self.logger.stop()
@@ -809,7 +873,8 @@ class Daemon:
         g = self.gcs
         if g is not None:
             d["gcs"] = {**dict(g.stats), "rx_datagrams": g.rx_datagrams, "errors": dict(g.errors),
-                        "refused": self.commander.refused}  # hostile values refused
+                        "refused": self.commander.refused,  # hostile values refused
+                        "transfer_s": round(g.services.pump_s, 3)}  # wall time of FTP / log transfers
         d["failsafes"] = list(self.commander.fs.history)
         if self._ab_ns:
             sps = {k: (v[0] / (v[1] * 1e-9) if v[1] else 0.0) for k, v in self._ab.items()}

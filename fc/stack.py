@@ -4,12 +4,21 @@ The daemon (``fc --sitl``), the in-process runner (sim_bridge.inprocess), the ro
 (bench/rig.py), campaigns and the tests all fly through this one object; none of them copies the
 step::
 
-    sample -> core.estimate -> commander.update -> core.control(sp, commander.control_mode)
+    sample -> battery (every BATTERY_PERIOD_US) -> core.estimate -> commander.update
+           -> core.control(sp, commander.control_mode)
            -> ActuatorCommand (motors, gripper channel), echoing sample.time_us
 
 The commander runs at most every Commander.PERIOD_US of simulated time (250 Hz); the estimator,
 the controller and the mixer on every sample. GPS fixes go to :meth:`gps`; a tick of the
 real-time timer without a new sample goes to :meth:`sensor_gap`.
+
+The simulated battery (fc/battery.py, PX4 SITL's battery_simulator) is part of the stack: it
+drains while armed at the rate PX4's does, from the thrust the mixer last asked for, and the
+commander reads its :class:`~fc.battery.BatteryStatus` (``commander.battery``, the low-battery
+failsafe) as the GCS link does (BATTERY_STATUS, SYS_STATUS).
+
+:meth:`restart` is MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN's "reboot the autopilot" for a process that
+stays up: what PX4 keeps over a reboot is kept, the rest starts again (docs/GCS.md, "Reboot").
 
 Besides the step (docs/ROBUSTNESS.md, "Faults on the links and in the processes"):
 
@@ -35,6 +44,7 @@ import time
 from collections.abc import Callable
 
 from fc.airframe import Vehicle
+from fc.battery import BatterySimulator, BatteryStatus
 from fc.commander import Commander
 from fc.core import FlightCore
 from fc.failure import FailureInjector
@@ -43,6 +53,8 @@ from fc.messages import FIELDS_ACCEL, FIELDS_GYRO, ActuatorCommand, GpsSample, S
 from fc.mission import MissionStore
 from fc.modes import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING
 from fc.params import ParamStore
+
+BATTERY_PERIOD_US = 20_000  # the battery model runs at 50 Hz of simulated time (PX4's simulator: 100 Hz)
 
 REST_TAU_S = 0.05  # s, low-pass of the rest detector
 REST_ACC = 1.0  # m/s^2: | |f| - g | (low-passed) above this = moving (free fall is 9.8; sensor noise <= 0.05)
@@ -88,18 +100,35 @@ class FlightStack:
                  clock: Callable[[], float] = time.monotonic):
         self.vehicle = vehicle
         self.store = store
-        self.core = FlightCore(vehicle, store)
-        self.commander = Commander(store, self.core, mission)
-        self.commander.clock = clock
+        self.clock = clock
+        self.battery = BatterySimulator(store)
+        self._thrust_max = vehicle.thrust_max if vehicle.thrust_max > 0.0 else 1.0
+        self._bat_us = -1  # simulated time of the last battery update (-1: none yet)
+        self.restarts = 0
+        self._build(mission if mission is not None else MissionStore())
         self.failures = FailureInjector(store, n_motors=len(self.core.cmd.u), on_change=self._update_special,
                                         say=lambda text: self.commander.event(SEV_WARNING, text))
-        self._cmd = self.core.cmd
-        self.settling = True  # the estimate is not yet known to come from a vehicle at rest
-        self.rest = RestDetector()
         self.estimator_resets = 0  # alignments restarted because the vehicle moved (statistics)
         self.new_simulations = 0
+        self._start_settling()
+
+    def _build(self, mission: MissionStore) -> None:
+        before = {id(cb) for cb in self.store.listeners()}
+        self.core = FlightCore(self.vehicle, self.store)
+        self.commander = Commander(self.store, self.core, mission)
+        self.commander.clock = self.clock
+        self.commander.battery = self.battery.status
+        # the parameter listeners this core and commander registered (dropped by restart())
+        self._listeners = [cb for cb in self.store.listeners() if id(cb) not in before]
+        self._cmd = self.core.cmd
+
+    def _start_settling(self) -> None:
+        """The estimate is not yet known to come from a vehicle at rest (a start, a new simulation,
+        a reboot): the slow path of step() until it is."""
+        self.settling = True
+        self.rest = RestDetector()
         self._last_t = -1
-        self._special = True  # settling, or a failure in force: the slow path of step()
+        self._update_special()
 
     @property
     def est(self) -> StateEstimate:
@@ -108,17 +137,33 @@ class FlightStack:
     def _update_special(self) -> None:
         self._special = self.settling or self.failures.active
 
+    @property
+    def battery_status(self) -> BatteryStatus:
+        """The battery (one object, updated in place)."""
+        return self.battery.status
+
     def step(self, sample: SensorSample) -> ActuatorCommand:
         """One control step on one sensor sample. Returns the reused ActuatorCommand."""
         if self._special:
             return self._step_special(sample)
         core = self.core
         c = self.commander
+        t = sample.time_us
+        if not 0 <= t - self._bat_us < BATTERY_PERIOD_US:  # 50 Hz (and at once on a new clock)
+            self._battery(t)
         est = core.estimate(sample)
-        sp = c.update(sample.time_us, est)
+        sp = c.update(t, est)
         cmd = core.control(sp, c.control_mode)
         cmd.gripper = c.gripper
         return cmd
+
+    def _battery(self, t: int) -> None:
+        """The battery model's update at simulated time ``t`` (us), from the thrust last asked for."""
+        last = self._bat_us
+        self._bat_us = t
+        dt = (t - last) * 1e-6 if 0 <= last < t else 0.0
+        self.battery.update(dt if dt < 0.1 else 0.1, self.core.wrench.thrust / self._thrust_max,
+                            self.commander.control_mode.armed)
 
     def _step_special(self, sample: SensorSample) -> ActuatorCommand:
         """The step while settling or while a failure is injected (see the module docstring)."""
@@ -129,8 +174,11 @@ class FlightStack:
             sample = inj.sample(sample)
         if self.settling:
             self._settle(sample)
+        t = sample.time_us
+        if not 0 <= t - self._bat_us < BATTERY_PERIOD_US:
+            self._battery(t)
         est = core.estimate(sample)
-        sp = c.update(sample.time_us, est)
+        sp = c.update(t, est)
         cmd = core.control(sp, c.control_mode)
         cmd.gripper = c.gripper
         if self.settling and (c.armed or (est.converged and not self.rest.moving)):
@@ -201,10 +249,7 @@ class FlightStack:
         self.commander.estimator_reset(reason, clock_restart=True)
         if self.failures.active:
             self.failures.clear()
-        self.rest = RestDetector()
-        self._last_t = -1
-        self.settling = True
-        self._update_special()
+        self._start_settling()
 
     def sensors_lost(self, text: str) -> None:
         """No samples for a while (the host's wall clock): the vehicle is CRITICAL until they
@@ -213,3 +258,26 @@ class FlightStack:
         c.critical = True
         c.changed = True
         c.event(SEV_CRITICAL, text)
+
+    def restart(self) -> None:
+        """Start the flight software again, as PX4 does after MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+        (the host refuses it while armed). New: the estimator (converges again), the controller
+        (the initial mass guess, ASMC_M0), the commander and navigator (disarmed, HOLD, no home
+        until the next fix, failsafe history and counters cleared), the battery (a full pack).
+        Kept, as PX4 keeps them in its parameter storage and dataman: the parameters (as they
+        are now), the mission with its current item, the geofence and the rally points. The
+        host keeps its sockets and starts a new flight log."""
+        old = self.commander
+        for cb in self._listeners:
+            self.store.unsubscribe(cb)
+        fence, rally = list(old.fence.items), list(old.rally.items)
+        self._build(old.mission)
+        self.commander.fence.replace(fence)
+        self.commander.rally.replace(rally)
+        self.battery.reset()
+        self.battery.update(0.0, 0.0, armed=False)
+        self._bat_us = -1
+        if self.failures.active:
+            self.failures.clear()
+        self._start_settling()  # the new estimator converges at rest before arming, as at a start
+        self.restarts += 1

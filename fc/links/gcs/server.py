@@ -39,7 +39,7 @@ from .commands import Commands
 from .link import FLOOD_RATE, MAX_DATAGRAM, POLL_BUDGET_S, POLL_MAX_DATAGRAMS, RX_KINDS, GcsLink, link_config
 from .mission import MissionProtocol
 from .params import ParamProtocol
-from .services import Services
+from .services import LOG_MESSAGES, GcsHost, Services
 from .streams import DEFAULT_RATES_HZ, Streams
 
 STATUSTEXT_LEN = 50
@@ -81,10 +81,13 @@ class GcsServer:
     def __init__(self, links, commander: Commander, store, core: Telemetry, sysid: int = 1, compid: int = 1,
                  bind_host: str = "127.0.0.1", on_text: Callable[[int, str], None] | None = None,
                  comm_errors: Callable[[], int] | None = None,
-                 inject_failure: Callable[[float, float, float], tuple[int, str]] | None = None):
+                 inject_failure: Callable[[float, float, float], tuple[int, str]] | None = None,
+                 host: GcsHost | None = None):
         """``links``: LinkConfig (fc.links.gcs.link) or endpoints to send to, each then on an
         ephemeral port of ``bind_host``; ``inject_failure``: MAV_CMD_INJECT_FAILURE's handler
-        (fc.stack.FlightStack.inject_failure; None: UNSUPPORTED)."""
+        (fc.stack.FlightStack.inject_failure; None: UNSUPPORTED). ``host``: FTP root, metadata,
+        log directory, parameter file, battery, reboot hook (fc.links.gcs.services.GcsHost)."""
+        self.host = host if host is not None else GcsHost()
         self.commander = commander
         self.inject_failure = inject_failure  # MAV_CMD_INJECT_FAILURE (fc.stack.FlightStack.inject_failure)
         self.store = store
@@ -120,7 +123,7 @@ class GcsServer:
         self.commands = Commands(self)
         self.params = ParamProtocol(self)
         self.missions = MissionProtocol(self)
-        sv = Services(self)
+        self.services = sv = Services(self)
         m, p = self.missions, self.params
         self._handlers: dict[str, Callable] = {  # message type -> handler(link, peer, msg)
             "HEARTBEAT": sv.on_heartbeat,
@@ -145,6 +148,7 @@ class GcsServer:
             "REQUEST_DATA_STREAM": sv.on_request_data_stream,
             "SETUP_SIGNING": sv.on_setup_signing,
             **sv.handlers(),  # setpoints and sticks (services.py)
+            **{name: sv.on_log for name in LOG_MESSAGES},
         }
         commander.changed = True  # PX4 starts with a heartbeat; so do we, at the first tick
 
@@ -159,6 +163,16 @@ class GcsServer:
     def close(self) -> None:
         for link in self.links:
             link.close()
+
+    def rebind(self, commander: Commander, core: Telemetry) -> None:
+        """The host restarted its flight software (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN): talk to the
+        new commander and core; file transfers end (as a rebooting PX4's), a HEARTBEAT goes out."""
+        self.commander = commander
+        self.core = core
+        self.services.reset()
+        self._home_sent_version = -1
+        self._mission_sent = (-1, -1)
+        commander.changed = True
 
     def extra_comm_errors(self) -> int:
         """Bad datagrams counted by the host on its other links (0 without a hook)."""
@@ -185,6 +199,11 @@ class GcsServer:
         if sg is not None:
             sg.after_send(link.enc)
         link.enc.seq = (link.enc.seq + 1) % 256
+        self.send_frame(link, buf, dest)
+
+    def send_frame(self, link: GcsLink, buf: bytes, dest: tuple | None = None) -> None:
+        """Send a packed frame (``link.enc``'s sequence number already used) to ``dest`` or to every
+        destination of the link."""
         for d in ([dest] if dest is not None else link.destinations()):
             try:
                 link.sock.sendto(buf, d)
@@ -366,6 +385,8 @@ class GcsServer:
                     if nxt is None or due < nxt:
                         nxt = due
             self._next_stream_us = nxt if nxt is not None else now_us + NEW_CLOCK_US
+        if self.services.active:  # file transfers, within their budgets (services.py)
+            self.services.pump()
         if now_us >= self._next_slow_us:
             self._next_slow_us = now_us + SLOW_TICK_US
             self._slow_timers()
