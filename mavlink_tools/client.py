@@ -10,6 +10,7 @@ import math
 import os
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported
@@ -249,13 +250,16 @@ class Vehicle:
 
     # --- commands ------------------------------------------------------------------------------
     def command(self, command: int, *params: float, timeout: float = 2.0, retries: int = 4,
-                raise_on_refusal: bool = True) -> int:
+                raise_on_refusal: bool = True, before: Callable[[], None] | None = None) -> int:
         """COMMAND_LONG with MAVSDK-like retries; returns MAV_RESULT. A refusal raises Refused with
-        the vehicle's reason (its STATUSTEXT) unless ``raise_on_refusal`` is False."""
+        the vehicle's reason (its STATUSTEXT) unless ``raise_on_refusal`` is False. ``before`` is
+        called before each attempt (OFFBOARD: a fresh setpoint, as MAVSDK streams one)."""
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         n_text = len(self.state.statustext)
         per = timeout / max(1, retries)
         for attempt in range(retries):
+            if before is not None:
+                before()
             self.mav.command_long_send(self.target[0], self.target[1], command, attempt, *p)
             end = time.monotonic() + per
             while time.monotonic() < end:
@@ -307,12 +311,15 @@ class Vehicle:
     def land(self) -> None:
         self.command(ML.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
-    def set_mode(self, name: str) -> None:
+    def set_mode(self, name: str, before: Callable[[], None] | None = None) -> None:
+        """DO_SET_MODE, waiting for the HEARTBEAT in the new mode. ``before``: called before each
+        attempt (for OFFBOARD, send the setpoint: in lockstep a retry half a second of wall time
+        later is seconds of simulated time, beyond COM_OF_LOSS_T)."""
         mm = parse_mode_name(name)
         if mm is None:
             raise Refused(f"unknown mode {name!r} (known: {', '.join(MODES)})")
         base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ML.MAV_MODE_FLAG_SAFETY_ARMED if self.state.armed else 0)
-        self.command(ML.MAV_CMD_DO_SET_MODE, base, mm[0], mm[1])
+        self.command(ML.MAV_CMD_DO_SET_MODE, base, mm[0], mm[1], before=before)
         want = (mm[0] << 16) | (mm[1] << 24)
         self.wait(lambda: self.state.custom_mode == want, what=f"mode {name}")
 

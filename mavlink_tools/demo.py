@@ -59,8 +59,7 @@ def fly(stack: SitlStack, duration_s: float, say) -> dict:
                                                      ML.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_YAW,
                                                      sp[0], sp[1], sp[2], 0, 0, 0, 0, 0, 0, 0.0, 0)
 
-        send_sp()
-        v.set_mode("OFFBOARD")
+        v.set_mode("OFFBOARD", before=send_sp)
         say(f"OFFBOARD at t = {v.state.time_ms / 1e3:.1f} s: flying the paper's trajectory")
         i = 0
         t_end = duration_s - 8.0

@@ -41,6 +41,21 @@ def _wait_hold(c, alt: float, timeout: float = 30.0) -> int:
     raise AssertionError(f"never held {alt} m: {c.statustext[-5:]}")
 
 
+def _udp_drops(port: int) -> int:
+    """The kernel's drop counter of the IPv4 UDP socket bound to ``port`` (/proc/net/udp, Linux;
+    0 where it cannot be read)."""
+    try:
+        with open("/proc/net/udp") as f:
+            next(f)
+            for line in f:
+                col = line.split()
+                if int(col[1].rsplit(":", 1)[1], 16) == port:
+                    return int(col[-1])
+    except (OSError, ValueError, IndexError, StopIteration):
+        pass
+    return 0
+
+
 def _now_ms(c, timeout: float = 5.0) -> int:
     m = c.recv_match("LOCAL_POSITION_NED", timeout=timeout)
     assert m is not None
@@ -69,6 +84,7 @@ def test_hostile_packets_at_a_flying_vehicle(sitl):
 
     res = fuzz(target, N_PACKETS, seed=3, rate=6000.0, pump=pump)
     t_b = _now_ms(c)
+    kernel_drops = _udp_drops(fc_hil[1])  # datagrams the kernel dropped at the fc's full HIL socket
     print(f"{res.total} hostile datagrams in {res.wall_s:.1f} s ({len(res.sent)} classes, "
           f"forged simulator address: {res.spoofing}); simulated {1e-3 * (t_b - t_a):.1f} s")
     assert s.fc.alive() and s.sim.alive(), s.describe()
@@ -101,7 +117,9 @@ def test_hostile_packets_at_a_flying_vehicle(sitl):
     assert st["steps"] - done["steps"] in (0, 1), (done["steps"], st["steps"])
     assert not st["faults"], st["faults"]  # nothing raised inside the fc
     n_hil = sum(v for k, v in res.sent.items() if k.startswith("hil:"))
-    assert st["hil"]["foreign"] >= n_hil * 0.95  # dropped by address, before parsing
+    # dropped by address, before parsing; what a loaded machine's kernel dropped at the full socket
+    # buffer never reached the fc (lockstep lost nothing: no resend above)
+    assert st["hil"]["foreign"] + kernel_drops >= n_hil * 0.95, (st["hil"], kernel_drops, n_hil)
     if res.spoofing:
         assert st["hil"]["bad"] > 0  # the forged ones reached the parser, which counted them
     # the vehicle held its altitude through it (ground truth)
