@@ -723,3 +723,31 @@ def test_unknown_gps_accuracy_and_a_nonfinite_heading_do_not_stop_the_streams(be
     assert sum(m.get_type() == "ATTITUDE" for m in msgs) >= 25  # 30 Hz, none lost
     assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in msgs) >= 25
     assert bench.h.gcs.stats["tx_errors"] == 0
+
+
+def test_heartbeat_mode_flags_as_px4():
+    """HEARTBEAT base_mode as PX4's HEARTBEAT stream: custom mode and stabilized always, auto +
+    guided in AUTO modes, guided in OFFBOARD, manual input in POSCTL / ALTCTL, armed when armed."""
+    from gcs_harness import Harness
+    from pymavlink.dialects.v20 import common as ML
+
+    h = Harness([("127.0.0.1", free_port())])
+    try:
+        link = h.gcs.links[0]
+
+        def flags():
+            raw = h.gcs.streams.heartbeat(link).pack(link.enc)
+            return link.enc.parse_char(raw).base_mode
+
+        h.run_for(0.5)
+        f_hold = flags()
+        assert f_hold & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and f_hold & ML.MAV_MODE_FLAG_STABILIZE_ENABLED
+        assert f_hold & ML.MAV_MODE_FLAG_AUTO_ENABLED  # HOLD is AUTO.LOITER in PX4
+        assert not f_hold & (ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | ML.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert h.commander.set_mode_name("POSCTL")[0] == ML.MAV_RESULT_ACCEPTED
+        f = flags()
+        assert f & ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED and not f & ML.MAV_MODE_FLAG_AUTO_ENABLED
+        assert h.commander.set_mode_name("ALTCTL")[0] == ML.MAV_RESULT_ACCEPTED
+        assert flags() & ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    finally:
+        h.close()

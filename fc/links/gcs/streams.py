@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as ML
 
 from fc.geometry import quat_from_euler
-from fc.modes import MAIN_AUTO, MAIN_OFFBOARD
+from fc.modes import MAIN_ALTCTL, MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL
 
 if TYPE_CHECKING:  # pragma: no cover
     from .server import GcsServer
@@ -143,12 +143,16 @@ class Streams:
         base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if vs.armed:
             base |= ML.MAV_MODE_FLAG_SAFETY_ARMED
-        # PX4 also advertises what kind of mode it is in (auto / guided / stabilized)
+        # PX4 also advertises what kind of mode it is in (HEARTBEAT.hpp, from vehicle_control_mode:
+        # auto / guided / stabilized, and manual input in the stick modes)
         base |= ML.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if vs.main_mode == MAIN_AUTO:
+        main = vs.main_mode
+        if main == MAIN_AUTO:
             base |= ML.MAV_MODE_FLAG_AUTO_ENABLED | ML.MAV_MODE_FLAG_GUIDED_ENABLED
-        elif vs.main_mode == MAIN_OFFBOARD:
+        elif main == MAIN_OFFBOARD:
             base |= ML.MAV_MODE_FLAG_GUIDED_ENABLED
+        elif main == MAIN_POSCTL or main == MAIN_ALTCTL:
+            base |= ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         return link.enc.heartbeat_encode(ML.MAV_TYPE_QUADROTOR, ML.MAV_AUTOPILOT_PX4, base,
                                          vs.custom_mode, vs.system_status, 3)
 
