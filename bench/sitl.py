@@ -16,8 +16,19 @@
   "Performance"): lockstep is strictly serial, so one CPU loses no parallelism, and on this kind of
   VM a wake-up across CPUs costs more than the whole step. ``lockstep_steps_per_s_unpinned`` is the
   same flight left to the scheduler (median of ``repeat`` runs), ``lockstep_pinning_gain`` the ratio.
+- The limit, measured in the same run, each round interleaved with the lockstep runs (bench/limit.py):
+  ``udp_pingpong_rt_per_s`` (a bare UDP ping-pong between two processes pinned as the lockstep pair),
+  ``core_steps_per_s`` (the bare in-process step: plant, sensors, estimator, controller; no
+  commander, GCS or logging; in this process, as ``inprocess_steps_per_s``), their serial sum
+  ``lockstep_limit_steps_per_s`` = 1 / (1 / ping-pong + 1 / core) and ``lockstep_vs_limit`` =
+  lockstep steps/s / that. With ``inprocess``: ``inprocess_vs_core`` (in-process loop / core loop,
+  the same scenario and length) and ``latency_p50_vs_inprocess_step`` (the fc's latency p50 in
+  units of one in-process step).
 
-    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N]
+    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N] [--limit-only | --quick]
+
+``--limit-only``: just the limit (ping-pong and core, a few seconds); ``--quick``: the limit and the
+plain lockstep runs with their ratios (no logging, real-time or unpinned runs).
 """
 from __future__ import annotations
 
@@ -28,6 +39,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
+from bench import limit
 from mavlink_tools.client import Vehicle
 from mavlink_tools.launch import SitlStack, repo_root
 
@@ -85,15 +97,85 @@ def _realtime_run(duration_s: float) -> dict:
         return json.loads(stats.read_text())
 
 
+CORE_S = 20.0  # simulated seconds of each core-loop run (as bench.__main__.inprocess_speed)
+PINGPONG_S = 2.0  # wall seconds of each ping-pong run
+
+
+def _core_run() -> float:
+    from sim_bridge.inprocess import core_steps_per_s
+    from sim_bridge.scenario import load_scenario
+
+    return core_steps_per_s(load_scenario(SCENARIO), CORE_S)
+
+
+def _limit(pp: list[float], co: list[float]) -> dict:
+    p, c = statistics.median(pp), statistics.median(co)
+    return {"udp_pingpong_rt_per_s": round(p), "core_steps_per_s": round(c),
+            "lockstep_limit_steps_per_s": round(limit.limit_of(p, c))}
+
+
+def measure_limit(repeat: int = 3, cpu="auto") -> dict:
+    """The limit alone (``--limit-only``): ping-pong and core loop, medians of ``repeat``."""
+    core = pick_cpu(cpu)
+    pp, co = [], []
+    for _ in range(repeat):
+        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        co.append(_core_run())
+    return _limit(pp, co)
+
+
+def measure_quick(repeat: int = 3, duration_s: float = 30.0, cpu="auto") -> dict:
+    """``--quick``: the limit and plain lockstep runs, interleaved; the ratios of the issue."""
+    core = pick_cpu(cpu)
+    pp, co, inp, plain = [], [], [], []
+    for _ in range(repeat):
+        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        co.append(_core_run())
+        inp.append(_inprocess_run())
+        plain.append(_lockstep_run(duration_s, log=False, cpu=core))
+    out = _limit(pp, co)
+    med = statistics.median(s["steps_per_s"] for s in plain)
+    mid = sorted(plain, key=lambda s: s["steps_per_s"])[len(plain) // 2]
+    ip = statistics.median(inp)
+    out.update({"lockstep_steps_per_s": round(med), "inprocess_steps_per_s": round(ip),
+                "latency_us_p50": mid["latency_us"]["p50"], "lockstep_cpu": _cpu_txt(core)})
+    out.update(_ratios(out, med, ip))
+    return out
+
+
+def _inprocess_run() -> float:
+    from sim_bridge.inprocess import run
+    from sim_bridge.scenario import load_scenario
+
+    return run(load_scenario(SCENARIO), controller="asmc", duration_s=CORE_S, record=False).steps_per_s
+
+
+def _cpu_txt(core: int | None) -> str:
+    return "unpinned" if core is None else f"both on CPU {core}"
+
+
+def _ratios(out: dict, lockstep: float, inprocess: float | None) -> dict:
+    r = {"lockstep_vs_limit": round(lockstep / out["lockstep_limit_steps_per_s"], 3)}
+    if inprocess:
+        r["lockstep_vs_inprocess"] = round(lockstep / inprocess, 3)
+        r["inprocess_vs_core"] = round(inprocess / out["core_steps_per_s"], 3)
+        if out.get("latency_us_p50") is not None:
+            r["latency_p50_vs_inprocess_step"] = round(out["latency_us_p50"] * inprocess * 1e-6, 3)
+    return r
+
+
 def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float = 60.0,
             cpu="auto", unpinned: bool = True) -> dict:
     core = pick_cpu(cpu)
     # This VM's speed drifts by 10-25 % from one run to the next (even from one second to the
     # next), far more than the logging cost: runs without and with logging would compare the
     # drift. So the logging cost comes from within one run: the fc logs in every other window of
-    # LOG_AB_S wall seconds (--log-ab) and sums steps and wall time per state.
-    plain, logged = [], []
+    # LOG_AB_S wall seconds (--log-ab) and sums steps and wall time per state. The limit's runs
+    # (ping-pong, core loop) go in the same rounds, so the ratio to it sees the same drift.
+    plain, logged, pp, co = [], [], [], []
     for _ in range(repeat):
+        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        co.append(_core_run())
         plain.append(_lockstep_run(duration_s, log=False, cpu=core))
         logged.append(_lockstep_run(duration_s, log=True, cpu=core))
     sps = [s["steps_per_s"] for s in plain]
@@ -112,14 +194,14 @@ def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float =
         "rt_lateness_us_p50": rt["lateness_us"]["p50"],
         "rt_lateness_us_p99": rt["lateness_us"]["p99"],
         "rt_missed_pct": round(rt["missed_pct"], 3),
-        "lockstep_cpu": "unpinned" if core is None else f"both on CPU {core}",
+        "lockstep_cpu": _cpu_txt(core),
     }
+    out.update(_limit(pp, co))
     if core is not None and unpinned:
         free = statistics.median(_lockstep_run(duration_s, log=False)["steps_per_s"] for _ in range(repeat))
         out["lockstep_steps_per_s_unpinned"] = round(free)
         out["lockstep_pinning_gain"] = round(med / free, 2) if free else None
-    if inprocess:
-        out["lockstep_vs_inprocess"] = round(med / inprocess, 3)
+    out.update(_ratios(out, med, inprocess))
     return out
 
 
@@ -128,12 +210,22 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--repeat", type=int, default=1, help="runs per figure (median); default 1")
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per lockstep run")
     ap.add_argument("--cpu", default="auto", help="auto (default): both processes on one CPU; none; or a CPU number")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--limit-only", action="store_true", help="only the limit: ping-pong and core loop")
+    mode.add_argument("--quick", action="store_true",
+                      help="the limit, plain lockstep runs and in-process runs, interleaved, and their ratios")
     a = ap.parse_args(argv)
     if a.repeat < 1 or a.duration <= 0:
         ap.error("--repeat and --duration must be positive")
     if a.cpu not in ("auto", "none") and not a.cpu.isdigit():
         ap.error("--cpu must be auto, none or a CPU number")
-    print(json.dumps(measure(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu), indent=1))
+    if a.limit_only:
+        res = measure_limit(repeat=a.repeat, cpu=a.cpu)
+    elif a.quick:
+        res = measure_quick(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu)
+    else:
+        res = measure(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu)
+    print(json.dumps(res, indent=1))
     return 0
 
 

@@ -1,0 +1,291 @@
+"""Where each microsecond of a lockstep step goes, in both processes (issue 16).
+
+    python -m bench.profile_lockstep [--duration S] [--repeat N] [--cpu auto|none|N] [--json FILE]
+
+Runs the lockstep flight of ``bench.sitl`` (mass_change, ``sim-bridge --speed 0`` + ``fc --sitl``
+over UDP, both on one CPU, take-off by a pymavlink client that then lets go) with each process
+started through this module (``--role fc|sim``), which wraps the parts of its step in timers
+(``time.perf_counter_ns``; exclusive times: a part's own time without the parts inside it) and
+writes them at exit. Nothing of the product is changed: the wrappers are installed from outside,
+on the classes and module globals the loops call.
+
+The two processes share one CPU and run strictly in turn, so the fc's ``sendto`` of the reply
+holds the simulator's whole turn (the kernel runs the woken simulator at once) and the
+simulator's blocking ``recvfrom`` holds the fc's: those two are reported as the *other* side's
+turn, and the rest of each side adds up, with the kernel's context switches, to the wall time of
+a step. Also reported: each process's CPU time per step (``/proc``: user + system), which needs
+no instrumentation, and the cost of one timer wrapper (subtracted from nothing: the figures are
+as measured, the wrapper's share is stated).
+"""
+from __future__ import annotations
+
+import argparse
+import atexit
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+_pc = time.perf_counter_ns
+
+
+class Timers:
+    """Exclusive and inclusive time per named part (ns), and calls."""
+
+    def __init__(self) -> None:
+        self.acc: dict[str, list[int]] = {}  # name -> [inclusive ns, exclusive ns, calls]
+        self.stack = [0]  # child time of the open frames
+
+    def wrap(self, name: str, f):
+        rec = self.acc.setdefault(name, [0, 0, 0])
+        stack = self.stack
+        pc = _pc
+
+        def timed(*a, **k):
+            stack.append(0)
+            t0 = pc()
+            try:
+                return f(*a, **k)
+            finally:
+                dt = pc() - t0
+                child = stack.pop()
+                rec[0] += dt
+                rec[1] += dt - child
+                rec[2] += 1
+                stack[-1] += dt
+
+        timed.__wrapped__ = f
+        return timed
+
+    def patch(self, obj, attr: str, name: str | None = None) -> None:
+        setattr(obj, attr, self.wrap(name or attr, getattr(obj, attr)))
+
+    def overhead_ns(self, n: int = 200_000) -> float:
+        """The cost of one wrapped call (the wrapper around an empty function), ns."""
+        t = Timers()
+        f = t.wrap("x", lambda: None)
+        g = lambda: None  # noqa: E731
+        t0 = _pc()
+        for _ in range(n):
+            f()
+        t1 = _pc()
+        for _ in range(n):
+            g()
+        t2 = _pc()
+        return ((t1 - t0) - (t2 - t1)) / n
+
+
+def _proc_cpu_s() -> float:
+    """This process's CPU time (user + system), s."""
+    t = os.times()
+    return t.user + t.system
+
+
+class _Poller:
+    """A poll object whose ``poll`` is timed (the daemon keeps the object, the loop its method)."""
+
+    def __init__(self, real, timers: Timers) -> None:
+        self.poll = timers.wrap("poll (wait)", real.poll)
+        self.register = real.register
+
+
+def _install_fc(t: Timers) -> None:
+    import select
+
+    import fc.daemon as d
+    from fc.commander import Commander
+    from fc.core import FlightCore
+    from fc.links.gcs.server import GcsServer
+    from fc.links.hil import fastpath, transports
+    from fc.stack import FlightStack
+
+    D = d.Daemon
+    for attr, name in (("_on_hil", "daemon._on_hil"), ("_on_sensor", "daemon._on_sensor"),
+                       ("_step", "daemon._step (bookkeeping, latency rings)"),
+                       ("_housekeeping", "daemon._housekeeping"), ("_services_idle", "daemon._services_idle"),
+                       ("_ready", "daemon._ready (gcs sockets)")):
+        t.patch(D, attr, name)
+    t.patch(d, "_msg_to_sensor", "decode: msg_to_sensor")
+    t.patch(FlightStack, "step", "stack.step (battery check, glue)")
+    t.patch(FlightStack, "_battery", "stack._battery (50 Hz)")
+    t.patch(FlightCore, "estimate", "core.estimate")
+    t.patch(FlightCore, "control", "core.control")
+    t.patch(Commander, "update", "commander.update")
+    t.patch(fastpath.Codec, "encode_controls", "encode: HIL_ACTUATOR_CONTROLS")
+    t.patch(transports.FcUdpLink, "send_bytes", "sendto reply (holds the simulator's turn)")
+    t.patch(transports._UdpMixin, "recv1", "recv1 (recvfrom + address check)")
+    t.patch(GcsServer, "tick", "gcs.tick")
+    t.patch(GcsServer, "poll", "gcs.poll")
+    t.patch(GcsServer, "flush", "gcs.flush (pending texts, changes)")
+    t.patch(GcsServer, "send", "gcs.send (pymavlink pack)")
+    t.patch(GcsServer, "send_frame", "gcs.send_frame (sendto)")
+    t.patch(GcsServer, "_slow_timers", "gcs._slow_timers")
+    from fc.links.gcs.streams import Streams
+
+    for name in ("heartbeat", "sys_status", "gps_raw_int", "attitude", "local_position", "global_position",
+                 "mission_current", "vfr_hud", "altitude", "extended_sys_state", "mass_est", "home_position",
+                 "battery_status"):
+        t.patch(Streams, name, f"gcs stream builder: {name}")
+    orig_codec_init = fastpath.Codec.__init__
+
+    def codec_init(self, *a, **k):
+        orig_codec_init(self, *a, **k)
+        if self._fast is not None:
+            self._fast = t.wrap("decode: fast path", self._fast)
+
+    fastpath.Codec.__init__ = codec_init
+    real_poll = select.poll
+    d.select.poll = lambda: _Poller(real_poll(), t)  # (fc.daemon builds its poll object through select.poll)
+
+
+def _install_sim(t: Timers) -> None:
+    from fc.links import hil
+    from fc.links.hil import fastpath, transports
+    from sim_bridge import bridge as b
+    from sim_bridge.dynamics import Plant
+    from sim_bridge.sensors import SensorSuite
+    from sim_bridge.world import World
+
+    t.patch(b.Bridge, "_emit", "bridge._emit (glue)")
+    t.patch(b.Bridge, "_wait_reply", "bridge._wait_reply (glue)")
+    t.patch(World, "step", "world.step (glue, events)")
+    t.patch(World, "gps_due", "world.gps_due")
+    t.patch(Plant, "step", "plant.step (dynamics)")
+    t.patch(SensorSuite, "sample", "sensors.sample")
+    t.patch(hil, "msg_to_cmd", "decode: msg_to_cmd")
+    t.patch(fastpath.Codec, "encode_sensor", "encode: HIL_SENSOR")
+    t.patch(fastpath.Codec, "encode_gps", "encode: HIL_GPS (10 Hz)")
+    t.patch(fastpath.Codec, "encode_truth", "encode: HIL_STATE_QUATERNION (50 Hz)")
+    t.patch(transports.SimUdpServer, "send_bytes", "sendto")
+    t.patch(transports._UdpMixin, "recv1", "recvfrom reply (holds the fc's turn)")
+    orig_codec_init = fastpath.Codec.__init__
+
+    def codec_init(self, *a, **k):
+        orig_codec_init(self, *a, **k)
+        if self._fast is not None:
+            self._fast = t.wrap("decode: fast path", self._fast)
+
+    fastpath.Codec.__init__ = codec_init
+
+
+def _role_main(role: str, out: str, argv: list[str]) -> int:
+    t = Timers()
+    cpu0 = _proc_cpu_s()
+    wall0 = _pc()
+    if role == "fc":
+        _install_fc(t)
+        import fc.daemon as d
+        from fc.cli import main
+
+        t.patch(d.Daemon, "_loop_lockstep", "loop (total)")
+    else:
+        _install_sim(t)
+        from sim_bridge import bridge as b
+        from sim_bridge.cli import main
+
+        t.patch(b.Bridge, "_run_lockstep", "loop (total)")
+
+    def dump() -> None:
+        Path(out).write_text(json.dumps({"role": role, "parts": t.acc, "cpu_s": _proc_cpu_s() - cpu0,
+                                         "wall_ns": _pc() - wall0, "wrapper_ns": t.overhead_ns()}))
+
+    atexit.register(dump)
+    return main(argv)
+
+
+# -- the driver ------------------------------------------------------------------------------------
+def _run(duration_s: float, cpu: int | None, tmp: Path) -> dict:
+    from bench.sitl import SCENARIO, _take_off
+    from mavlink_tools.launch import SitlStack
+
+    class Profiled(SitlStack):
+        def _spawn(self, args, name):
+            role = "fc" if args[0] == "fc.cli" else "sim"
+            return super()._spawn(["bench.profile_lockstep", "--role", role, "--out", str(tmp / f"{role}.json"),
+                                   "--", *args[1:]], name)
+
+    stats = tmp / "stats.json"
+    stack = Profiled(scenario=SCENARIO, speed=0.0, duration_s=duration_s,
+                     fc_args=["--quiet", "--stats-file", str(stats)], sim_args=["--quiet"], cpu=cpu)
+    with stack:
+        _take_off(stack)
+        stack.wait_sim(timeout_s=duration_s * 4 + 60)
+        deadline = time.monotonic() + 10
+        while not (tmp / "sim.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+    st = json.loads(stats.read_text())
+    return {"stats": st, "fc": json.loads((tmp / "fc.json").read_text()),
+            "sim": json.loads((tmp / "sim.json").read_text())}
+
+
+def breakdown(run: dict) -> dict:
+    """Per step, us: each part's exclusive time, per side; the two waits; totals."""
+    steps = run["stats"]["steps"]
+    out: dict = {"steps": steps, "steps_per_s": round(run["stats"]["steps_per_s"]),
+                 "latency_us_p50": run["stats"]["latency_us"]["p50"]}
+    for side in ("fc", "sim"):
+        parts = run[side]["parts"]
+        loop = parts.get("loop (total)", [0, 0, 0])
+        per = {k: v[1] / steps / 1000.0 for k, v in parts.items() if v[2] and k != "loop (total)"}
+        per["loop itself (unwrapped code)"] = loop[1] / steps / 1000.0
+        out[side] = {"parts_us": dict(sorted(per.items(), key=lambda kv: -kv[1])),
+                     "calls_per_step": {k: round(v[2] / steps, 3) for k, v in parts.items() if v[2]},
+                     "cpu_us_per_step": run[side]["cpu_s"] / steps * 1e6,  # whole process life
+                     "loop_us_per_step": loop[0] / steps / 1000.0, "wrapper_ns": run[side]["wrapper_ns"]}
+    return out
+
+
+def _fmt(b: dict) -> list[str]:
+    lines = [f"lockstep {b['steps_per_s']} steps/s ({1e6 / b['steps_per_s']:.1f} us per step, with the timers), "
+             f"fc latency p50 {b['latency_us_p50']} us"]
+    for side, wait in (("fc", "sendto reply (holds the simulator's turn)"),
+                       ("sim", "recvfrom reply (holds the fc's turn)")):
+        s = b[side]
+        own = sum(v for k, v in s["parts_us"].items() if k != wait and k != "poll (wait)")
+        lines.append(f"\n{side}: own work {own:.1f} us per step (the wait on the other side: "
+                     f"{s['parts_us'].get(wait, 0.0):.1f} us; one timer costs {s['wrapper_ns']:.0f} ns)")
+        for k, v in s["parts_us"].items():
+            lines.append(f"  {v:8.2f} us  {k}  ({s['calls_per_step'].get(k, 1.0):g} per step)")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurement
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--role"]:
+        rest = argv[argv.index("--") + 1:] if "--" in argv else []
+        return _role_main(argv[1], argv[argv.index("--out") + 1], rest)
+    from bench.sitl import pick_cpu
+
+    ap = argparse.ArgumentParser(prog="python -m bench.profile_lockstep", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds (500 Hz)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs; the per-part figures are medians")
+    ap.add_argument("--cpu", default="auto")
+    ap.add_argument("--json", default=None, help="write the breakdown here")
+    a = ap.parse_args(argv)
+    runs = []
+    for _ in range(a.repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            runs.append(breakdown(_run(a.duration, pick_cpu(a.cpu), Path(tmp))))
+    b = runs[0] if len(runs) == 1 else _median(runs)
+    print("\n".join(_fmt(b)))
+    if a.json:
+        Path(a.json).write_text(json.dumps(b, indent=1))
+    return 0
+
+
+def _median(runs: list[dict]) -> dict:
+    out = dict(runs[0])
+    out["steps_per_s"] = round(statistics.median(r["steps_per_s"] for r in runs))
+    out["latency_us_p50"] = statistics.median(r["latency_us_p50"] for r in runs)
+    for side in ("fc", "sim"):
+        keys = runs[0][side]["parts_us"].keys()
+        out[side] = dict(runs[0][side])
+        out[side]["parts_us"] = {k: statistics.median(r[side]["parts_us"].get(k, 0.0) for r in runs) for k in keys}
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
