@@ -45,6 +45,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import socket
 import sys
 import time
 import traceback
@@ -52,6 +53,7 @@ from array import array
 from dataclasses import dataclass, field
 
 from fc.links import hil
+from fc.links.hil.convert import _WHOLE_GROUPS
 from fc.messages import ActuatorCommand, GpsSample, SensorSample
 from fc.modes import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING
 
@@ -76,6 +78,11 @@ _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
 _msg_to_sensor = hil.msg_to_sensor
+_sensor_payload = hil.sensor_payload
+_FcUdpLink = hil.FcUdpLink
+_whole_groups = hil.whole_groups
+_whole_groups_get = _WHOLE_GROUPS.get
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 
 
 @dataclass
@@ -331,7 +338,14 @@ class Daemon:
         buf = link.codec.encode_controls(cmd, self.lockstep)  # == pack(cmd_to_msg(cmd)), byte for byte
         pc = _perf_ns
         t_send = pc()  # the reply is complete and handed to the kernel now
-        link.send_bytes(buf)
+        if link.__class__ is _FcUdpLink:  # FcUdpLink.send_bytes, written out
+            try:
+                link.sock.sendto(buf, link.addr)
+                link.tx_packets += 1
+            except OSError:
+                link.tx_errors += 1
+        else:
+            link.send_bytes(buf)
         t_sent = pc()
         lat, lat_s = self.latency, self.latency_send  # Ring.add, written out (every step)
         c = lat.count
@@ -512,7 +526,10 @@ class Daemon:
     def _on_hil(self, limit: int = 0) -> int:
         """Handle what the HIL socket has (at most ``limit`` datagrams, 0 = all); the number of
         messages."""
-        msgs = self.link.recv1() if limit == 1 else self.link.recv(limit)
+        return self._dispatch(self.link.recv1() if limit == 1 else self.link.recv(limit))
+
+    def _dispatch(self, msgs) -> int:
+        """Handle received HIL messages ((t_rx, message) pairs); their number."""
         for t_rx, m in msgs:
             if m.__class__ is _FastSensor:  # the step's sample, from the codec's fast path
                 try:
@@ -698,21 +715,63 @@ class Daemon:
         without a poll; a poll over every socket (ground stations, the signal wake-up) runs at
         least every SWEEP_S of wall time, and it is where the loop blocks when the HIL socket is
         empty. Housekeeping runs when due (at least every HOUSEKEEPING_S) or on link news (TCP
-        connect / drop)."""
+        connect / drop).
+
+        On UDP the common case is written out here (docs/SITL.md, "Performance"): one
+        ``recvfrom``, the address check, :func:`fc.links.hil.sensor_payload` (no message object)
+        and, for the next sample of the same simulation, the sample filled in place and the step.
+        Every other datagram (ground truth, GPS, a repeated or late sample, the first one, one
+        after a silence) goes to the general path (``link.take`` -> :meth:`_dispatch`), which
+        does what it always did."""
         stop, link = self.stop, self.link
         mono = _monotonic
+        pc = _perf_ns
         on_hil = self._on_hil
+        dispatch = self._dispatch
+        payload = _sensor_payload
+        wg = _whole_groups_get
+        sample = self._sample
         due = 0.0  # housekeeping
         sweep = 0.0  # next poll over every socket while the HIL socket keeps us busy
         poll = None
         link_fd = -1
+        recvfrom = None  # the UDP socket's, when the written-out path applies
+        peer = None
         while not stop.set:
             now = mono()
             if now >= due or link.events:
                 due = min(self._housekeeping(now), now + HOUSEKEEPING_S)
                 poll, link_fd = self._poller.poll, self._link_fd  # housekeeping may rebuild them
-            if now < sweep and link_fd >= 0 and on_hil(1):
-                continue  # a datagram from the simulator was there and is handled
+                recvfrom, peer = self._fast_recv()
+            if now < sweep and link_fd >= 0:
+                if recvfrom is None:
+                    if on_hil(1):
+                        continue  # a datagram from the simulator was there and is handled
+                else:
+                    try:
+                        data, addr = recvfrom(65535, _DONTWAIT)
+                    except OSError:  # nothing waiting (or an ICMP error): poll
+                        data = None
+                    if data is not None:
+                        t_rx = pc()
+                        f = payload(data) if addr == peer else None
+                        if f is None or not f[0] > self.last_t >= 0 or self._hb_after_silence or self._sim_lost:
+                            if dispatch(link.take(data, addr, t_rx)):
+                                continue
+                            f = None  # (a bad or foreign datagram: on to the poll, as recv1's empty answer)
+                        if f is not None:
+                            try:  # the next sample: Codec.feed's count, _on_sensor and msg_to_sensor, written out
+                                link.codec.fast_rx += 1
+                                link.rx_packets += 1
+                                self._last_sensor_wall = link.last_rx_wall = mono()
+                                (sample.time_us, sample.ax, sample.ay, sample.az, sample.gx, sample.gy,
+                                 sample.gz, sample.mx, sample.my, sample.mz, sample.abs_pressure_hpa, _,
+                                 sample.pressure_alt_m, sample.temperature_c, fu, _) = f
+                                sample.fields_updated = wg(fu) or _whole_groups(fu)
+                                self._step(sample, t_rx)
+                            except Exception as exc:
+                                self._fault(f"HIL message {_SENSOR}", exc)
+                            continue
             wait = due - now
             if wait > IDLE_PUMP_S and self.gcs.services.active:
                 wait = IDLE_PUMP_S  # a file transfer runs: come back to it while no sample comes
@@ -727,6 +786,14 @@ class Daemon:
                     on_hil(1)
                 else:
                     self._ready([fd for fd, _ in ev], 1)
+
+    def _fast_recv(self):
+        """(the HIL socket's ``recvfrom``, the simulator's address) when the lockstep loop may read
+        the UDP socket itself (fc.links.hil.FcUdpLink, whose peer is fixed), else (None, None)."""
+        link = self.link
+        if link.__class__ is hil.FcUdpLink and link.sock is not None and link.peer is not None:
+            return link.sock.recvfrom, link.peer
+        return None, None
 
     def _loop_realtime(self) -> None:
         stop = self.stop

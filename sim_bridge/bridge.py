@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import select
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -39,6 +40,10 @@ _ACT = hil.MSG_HIL_ACTUATOR_CONTROLS
 _HB = hil.MSG_HEARTBEAT
 _CMD_LONG = hil.mavlink.MAVLINK_MSG_ID_COMMAND_LONG
 _FastAct = hil.FastActuatorControls
+_actuator_payload = hil.actuator_payload
+_payload_to_cmd = hil.payload_to_cmd
+_perf_ns = time.perf_counter_ns
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 
 
 @dataclass
@@ -203,11 +208,17 @@ class Bridge:
         link.send_bytes(buf)
         t_us = sample.time_us
         if self.truth_period_us and t_us >= self._next_truth_us:
-            link.send_bytes(link.codec.encode_truth(t_us, world.truth, self.origin, (sample.ax, sample.ay, sample.az)))
-            self.truth_sent += 1
-            self._next_truth_us = t_us - (t_us % self.truth_period_us) + self.truth_period_us
+            self._send_truth(sample)
         if self.log is not None:
             self.log.add(world.truth_row())
+
+    def _send_truth(self, sample) -> None:
+        """HIL_STATE_QUATERNION of the current time (ground truth; its rate: truth_period_us)."""
+        link = self.link
+        t_us = sample.time_us
+        link.send_bytes(link.codec.encode_truth(t_us, self.world.truth, self.origin, (sample.ax, sample.ay, sample.az)))
+        self.truth_sent += 1
+        self._next_truth_us = t_us - (t_us % self.truth_period_us) + self.truth_period_us
 
     def _handle_other(self, m) -> None:
         """Messages other than actuator controls: SET_MESSAGE_INTERVAL for ground truth."""
@@ -293,7 +304,7 @@ class Bridge:
             self._select(min(0.5, next_msg - now))
         return False
 
-    def _wait_reply(self, want_us: int):
+    def _wait_reply(self, want_us: int, waited: tuple | None = None):
         """Lockstep: the HIL_ACTUATOR_CONTROLS echoing ``want_us`` -> ActuatorCommand, or None if
         stopped. A sample whose reply has not come within ``resend_s`` (wall) is sent again, as
         RESEND_COPIES datagrams; the second resend follows half a period after the first (two lost
@@ -303,23 +314,30 @@ class Bridge:
         The hot path is one blocking recvfrom on UDP (``link.blocking_wait``, at most resend_s),
         else one poll (it returns at once when the reply is already there) and one recv of the
         one datagram it announced; the clock, the link's news, the resend timer, the stop flag and
-        the status line are looked at only when that did not bring the reply."""
+        the status line are looked at only when that did not bring the reply.
+
+        ``waited``: (start, generation) when the caller has done that first wait itself
+        (:meth:`_run_lockstep`'s written-out path): the rest of the wait from there."""
         link = self.link
         cmd = self.cmd
         period = self.resend_s
-        gen = link.generation  # a new fc adopted while waiting (UDP takeover, TCP reconnect) is started off
         mono = time.monotonic
-        start = mono()
+        if waited is None:
+            gen = link.generation  # a new fc adopted while waiting (UDP takeover, TCP reconnect) is started off
+            start = mono()
+        else:
+            start, gen = waited
         resend_at = start + period
         fd = self._poll_link_fd
-        if link.blocking_wait and fd >= 0 and gen == self._poll_gen and not link.events:
+        first = waited is None and fd >= 0 and gen == self._poll_gen and not link.events
+        if first and link.blocking_wait:
             # UDP: one blocking recvfrom (up to resend_s; a signal is seen after it)
             for _t, m in link.recv1(0):
                 if m.__class__ is _FastAct and m.time_usec == want_us:
                     self._answered_us = want_us
                     return hil.msg_to_cmd(m, cmd)
                 self._not_the_reply(m, want_us)
-        elif fd >= 0 and gen == self._poll_gen and not link.events:  # the sockets did not change
+        elif first:  # the sockets did not change
             try:
                 ev = self._poller.poll(int(min(period, 0.5) * 1000.0 + 0.999))
             except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for safety
@@ -436,6 +454,14 @@ class Bridge:
             self.write_stats()
 
     def _run_lockstep(self) -> None:
+        """The lockstep loop: send step k (:meth:`_emit`), wait for its reply (:meth:`_wait_reply`),
+        integrate step k+1. On a plain UDP link (no --link-loss / --link-dup) with the blocking
+        wait, the common case is written out here (docs/SITL.md, "Performance"): the sample
+        encoded and sent, one blocking ``recvfrom``, :func:`fc.links.hil.actuator_payload` (no
+        message object) and, for the reply to this sample from the fc, the command filled in
+        place. Anything else (ground truth's and GPS's turn in :meth:`_emit_extras`, another
+        datagram, no reply within resend_s) goes through the general path, which does what it
+        always did."""
         world = self.world
         speed = self.cfg.speed
         sample = world.first_sample()
@@ -444,12 +470,67 @@ class Bridge:
         mode = "as fast as possible" if speed <= 0 else f"paced at {speed:g}x real time"
         self.say(f"lockstep, {self.rate_hz:g} Hz, {mode}"
                  + (f", until t={self.end_us * 1e-6:g} s" if self.end_us else ""))
-        while not self._done():
-            self._emit(sample)
-            cmd = self._wait_reply(sample.time_us)
-            if cmd is None:
-                return
-            sample = world.step(cmd.u, cmd.gripper)
+        link = self.link
+        fast = link.__class__ is hil.SimUdpServer and link.blocking_wait
+        cmd = self.cmd
+        payload = _actuator_payload
+        to_cmd = _payload_to_cmd
+        mono = time.monotonic
+        end_us = self.end_us
+        log = self.log
+        while end_us is None or world.time_us < end_us:  # (_done)
+            t_us = sample.time_us
+            if not fast or self._poll_link_fd < 0 or link.generation != self._poll_gen or link.events:
+                self._emit(sample)
+                got = self._wait_reply(t_us)
+                if got is None:
+                    return
+            else:  # _emit and _wait_reply's blocking wait, written out
+                gen = link.generation
+                gps = world.gps_due()
+                if gps is not None:
+                    link.send_bytes(link.codec.encode_gps(gps))  # == pack(gps_to_msg(gps))
+                    self.gps_sent += 1
+                buf = link.codec.encode_sensor(sample)  # == pack(sensor_to_msg(sample)), byte for byte
+                self._sensor_buf = buf
+                self._sensor_time_us = t_us
+                peer = link.peer
+                if peer is not None:  # SimUdpServer.send_bytes, written out
+                    try:
+                        link.sock.sendto(buf, _DONTWAIT, peer)
+                        link.tx_packets += 1
+                    except OSError:
+                        link.tx_errors += 1
+                if self.truth_period_us and t_us >= self._next_truth_us:
+                    self._send_truth(sample)
+                if log is not None:
+                    log.add(world.truth_row())
+                start = mono()
+                try:
+                    data, addr = link.sock.recvfrom(65535)
+                except OSError:  # the wait's timeout (resend_s), an ICMP error
+                    data = None
+                got = None
+                if data is not None:
+                    f = payload(data) if addr == link.peer else None
+                    if f is not None and f[0] == t_us:
+                        link.codec.fast_rx += 1
+                        link.last_rx_wall = mono()
+                        link.rx_packets += 1
+                        self._answered_us = t_us
+                        got = to_cmd(f, cmd)
+                    else:
+                        for _t, m in link.take(data, addr, _perf_ns()):
+                            if m.__class__ is _FastAct and m.time_usec == t_us:
+                                self._answered_us = t_us
+                                got = hil.msg_to_cmd(m, cmd)
+                                break
+                            self._not_the_reply(m, t_us)
+                if got is None:  # the rest of the wait: resends, warnings, a new fc, the stop flag
+                    got = self._wait_reply(t_us, (start, gen))
+                    if got is None:
+                        return
+            sample = world.step(got.u, got.gripper)
             self.steps += 1
             if speed > 0:
                 target = wall0 + (sample.time_us - t0_us) * 1e-6 / speed
@@ -460,7 +541,7 @@ class Bridge:
                     wall0 += now - target
                     self.behind += 1
             if self.steps & 255 == 0:
-                now = time.monotonic()
+                now = mono()
                 if now >= self._status_t + self.cfg.status_every_s:
                     self._status()
                 if now >= self._next_hb:

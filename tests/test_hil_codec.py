@@ -571,6 +571,104 @@ def test_fast_decode_of_truth_frames_anything_else_goes_to_pymavlink():
     assert isinstance(m, hil.FastTruth) and m.get_msgId() == hil.MSG_HIL_STATE_QUATERNION
 
 
+@pytest.mark.parametrize("msg_id, make", [(107, _rand_sensor_msg), (93, _rand_actuator_msg)])
+def test_payload_decoders_equal_pymavlink(msg_id, make):
+    """The lockstep loops' message-free decoders (sensor_payload, actuator_payload + payload_to_cmd):
+    for random frames of pymavlink's, the values pymavlink decodes, bit for bit, and what the
+    conversions make of them (msg_to_sensor's fields, msg_to_cmd's command)."""
+    rng = random.Random(100 + msg_id)
+    dec = hil.sensor_payload if msg_id == 107 else hil.actuator_payload
+    slow = hil.Codec(0, 0)
+    for i in range(1500):
+        tx = hil.Codec(rng.randrange(256), rng.randrange(256))
+        tx.mav.seq = rng.randrange(256)
+        buf = tx.pack(make(rng))
+        f = dec(buf)
+        (b,) = slow.feed(buf, datagram=True)
+        assert f is not None, i
+        if msg_id == 107:
+            assert [_bits(x) if isinstance(x, float) else x for x in f] == \
+                [_bits(v) if isinstance(v, float) else v for v in (getattr(b, k) for k in b.fieldnames)], i
+            sa, sb = SensorSample(), hil.msg_to_sensor(b)  # what the fc's loop fills in from the values
+            (sa.time_us, sa.ax, sa.ay, sa.az, sa.gx, sa.gy, sa.gz, sa.mx, sa.my, sa.mz, sa.abs_pressure_hpa, _,
+             sa.pressure_alt_m, sa.temperature_c, fu, _) = f
+            sa.fields_updated = hil.whole_groups(fu)
+            assert [_bits(getattr(sa, k)) if isinstance(getattr(sa, k), float) else getattr(sa, k)
+                    for k in SensorSample.__slots__] == \
+                [_bits(getattr(sb, k)) if isinstance(getattr(sb, k), float) else getattr(sb, k)
+                 for k in SensorSample.__slots__], i
+        else:
+            # wire order: time_usec, flags, controls[16], mode; pymavlink: time_usec, controls, mode, flags
+            assert (f[0], [_bits(x) for x in f[2:18]], f[18], f[1]) == \
+                (b.time_usec, [_bits(x) for x in b.controls], b.mode, b.flags), i
+            out = ActuatorCommand(time_us=7, u=[0.9, 0.9, 0.9, 0.9], armed=True, gripper=0.5)
+            ca, cb = hil.payload_to_cmd(f, out), hil.msg_to_cmd(b)
+            assert ca is out
+            assert (ca.time_us, ca.armed, [_bits(x) for x in ca.u], _bits(ca.gripper)) == \
+                (cb.time_us, cb.armed, [_bits(x) for x in cb.u], _bits(cb.gripper)), i
+
+
+def test_payload_decoders_take_exactly_what_the_fast_path_takes():
+    """sensor_payload / actuator_payload accept exactly the frames fast_decode_sensor /
+    fast_decode_actuator accept (one valid unsigned MAVLink 2 frame of the id; everything else is
+    None and goes to the general path): the same mutations and garbage as above."""
+    rng = random.Random(11)
+    cmd = ActuatorCommand(time_us=4000, u=[0.1, 0.2, 0.3, 0.4], armed=True, gripper=-1.0)
+    for good, payload, fast in ((hil.Codec(1, 51).encode_sensor(_sample()), hil.sensor_payload, hil.fast_decode_sensor),
+                                (hil.Codec(1, 1).encode_controls(cmd), hil.actuator_payload, hil.fast_decode_actuator)):
+        other = hil.Codec(1, 51).pack(hil.heartbeat_msg())
+        cases = [good, good + good, good + other, other, good[:-1], good + b"\x00", b"", b"\xfd", good[:10]]
+        for i in range(len(good)):
+            for bit in (0x01, 0x80):
+                c = bytearray(good)
+                c[i] ^= bit
+                cases.append(bytes(c))
+        for _ in range(3000):
+            c = bytearray(good)
+            for _ in range(rng.randrange(1, 4)):
+                c[rng.randrange(len(c))] = rng.randrange(256)
+            cases.append(bytes(c))
+            cases.append(bytes(rng.randrange(256) for _ in range(rng.randrange(0, 100))))
+        taken = 0
+        for c in cases:
+            a, b = payload(c), fast(c)
+            assert (a is None) == (b is None), c.hex()
+            if a is not None:
+                taken += 1
+                vals = b[:16] if fast is hil.fast_decode_sensor else (b.time_usec, b.flags, *b.controls, b.mode)
+                assert [_bits(x) if isinstance(x, float) else x for x in a] == \
+                    [_bits(x) if isinstance(x, float) else x for x in vals], c.hex()
+        assert taken >= 1 and payload(good) is not None
+
+
+def test_take_is_recv1_of_a_received_datagram():
+    """UDP links' take(data, addr, t) is recv1 after its recvfrom: the same messages and counters
+    (the lockstep loops call recvfrom themselves and hand over what they do not take)."""
+    ep = hil.Endpoint("udp", "127.0.0.1", _free_port())
+    sim = hil.SimUdpServer(ep)
+    fc = hil.FcUdpLink(ep)
+    fc2 = hil.FcUdpLink(ep)
+    try:
+        fc.send(hil.heartbeat_msg())
+        _recv_until(sim)
+        frames = [sim.encode_sensor(_sample(time_us=2000)), b"\xfd\x05garbage",
+                  sim.codec.encode_truth(6000, _RandTruth(random.Random(2)))]
+        for f in frames:
+            sim.send_bytes(f)
+        time.sleep(0.05)
+        got = []
+        for _ in frames:
+            data, addr = fc.sock.recvfrom(65535)
+            got.append([(type(m).__name__, m.get_msgId()) for _, m in fc2.take(data, addr, 5)])
+        assert got == [[("FastSensor", 107)], [], [("FastTruth", 115)]]
+        assert (fc2.rx_packets, fc2.bad, fc2.codec.fast_rx, fc2.rx_foreign) == (2, 1, 2, 0)
+        assert list(fc2.take(frames[0], ("127.0.0.1", 1), 5)) == [] and fc2.rx_foreign == 1  # not the simulator
+    finally:
+        sim.close()
+        fc.close()
+        fc2.close()
+
+
 def test_fast_decode_not_with_bytes_pending_in_the_stream_parser():
     """A TCP stream: while pymavlink holds a partial frame, the next chunk belongs to it."""
     c = hil.Codec(1, 51)

@@ -11,7 +11,8 @@ like PX4's simulator module, one job per file::
     fastmsg.py      FastSensor, FastActuatorControls, FastTruth, FastGps: the fast path's decoded
                     tuples (pymavlink's field names, duck-typed message methods)
     fastpath.py     Codec: pymavlink's MAVLink object plus byte-identical struct encoders and
-                    decoders for the per-step messages; the MAVLink CRC
+                    decoders for the per-step messages; the MAVLink CRC; sensor_payload /
+                    actuator_payload / payload_to_cmd, the lockstep loops' message-free decoders
     endpoint.py     Endpoint, parse_endpoint ('udp:HOST:PORT' / 'tcp:HOST:PORT'), LinkError
     transports.py   HilLink and the four transports (FcUdpLink, SimUdpServer, FcTcpLink,
                     SimTcpServer), open_fc_link / open_sim_link
@@ -85,11 +86,14 @@ from .endpoint import DEFAULT_SIM_ENDPOINT, Endpoint, LinkError, parse_endpoint
 from .fastmsg import FastActuatorControls, FastGps, FastSensor, FastTruth
 from .fastpath import (
     Codec,
+    actuator_payload,
     crc16,
     fast_decode_actuator,
     fast_decode_gps,
     fast_decode_sensor,
     fast_decode_truth,
+    payload_to_cmd,
+    sensor_payload,
 )
 from .fastpath import _crc_binascii as _crc_binascii
 from .faults import FaultyLink
@@ -122,6 +126,7 @@ __all__ = [
     # fast path
     "FastSensor", "FastActuatorControls", "FastTruth", "FastGps", "Codec", "crc16",
     "fast_decode_sensor", "fast_decode_actuator", "fast_decode_truth", "fast_decode_gps",
+    "sensor_payload", "actuator_payload", "payload_to_cmd",
     # endpoints, transports, signals
     "Endpoint", "LinkError", "parse_endpoint", "HilLink", "FcUdpLink", "SimUdpServer", "FcTcpLink",
     "SimTcpServer", "open_fc_link", "open_sim_link", "StopFlag", "FaultyLink",

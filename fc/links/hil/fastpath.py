@@ -22,6 +22,7 @@ from fc.geometry import DEFAULT_ORIGIN
 from fc.messages import ActuatorCommand, GpsSample, SensorSample
 
 from .constants import (
+    CH_GRIPPER,
     FIELDS_ALL,
     FLAG_LOCKSTEP,
     MODE_ARMED,
@@ -84,9 +85,10 @@ _ZEROS = bytes(128)
 _tuple_new = tuple.__new__
 
 
-def _fast_decoder(cls, msg_id: int, layout: struct.Struct, extra: bytes, fields=None):
-    """``decode(data) -> cls | None`` for one message id. ``fields`` maps the unpacked wire-order
-    values to ``cls``'s field order (None: the same order)."""
+def _payload_decoder(msg_id: int, layout: struct.Struct, extra: bytes):
+    """``payload(data) -> tuple | None``: the payload's values in wire order (``layout.unpack``,
+    zero-padded as pymavlink pads it) when ``data`` is exactly one valid frame of ``msg_id`` (the
+    acceptance above), else None. The lockstep loops' decoder: no message object at all."""
     if not 0 <= msg_id < 256:  # the id's upper two bytes (data[8], data[9]) must be 0
         raise ValueError(f"message id {msg_id}: the fast path takes ids below 256")
     over = _OVERHEAD
@@ -95,7 +97,7 @@ def _fast_decoder(cls, msg_id: int, layout: struct.Struct, extra: bytes, fields=
     full = layout.size + over  # frame length with the full payload
     unpack = layout.unpack
 
-    def decode(data: bytes):
+    def payload(data: bytes):
         n = len(data)
         # header: [0] magic, [1] payload length, [2] incompat / [3] compat flags (0: unsigned),
         # [4] seq, [5] sysid, [6] compid, [7..9] message id (little endian)
@@ -105,12 +107,55 @@ def _fast_decoder(cls, msg_id: int, layout: struct.Struct, extra: bytes, fields=
         end = n - 2
         if crc16(data[1:end] + extra, 0xFFFF) != data[end] | data[end + 1] << 8:
             return None
-        t = unpack(data[hdr:end] if n == full else data[hdr:end] + _ZEROS[:full - n])
+        return unpack(data[hdr:end] if n == full else data[hdr:end] + _ZEROS[:full - n])
+
+    payload.__doc__ = (f"``data`` exactly one valid message {msg_id} frame -> its payload's values in wire "
+                       "order (as pymavlink decodes them), else None.")
+    return payload
+
+
+def _fast_decoder(cls, msg_id: int, layout: struct.Struct, extra: bytes, fields=None):
+    """``decode(data) -> cls | None`` for one message id. ``fields`` maps the unpacked wire-order
+    values to ``cls``'s field order (None: the same order)."""
+    payload = _payload_decoder(msg_id, layout, extra)
+
+    def decode(data: bytes):
+        t = payload(data)
+        if t is None:
+            return None
         return _tuple_new(cls, (t if fields is None else fields(t)) + (data[4], data[5], data[6]))
 
     decode.__doc__ = (f"``data`` exactly one valid {cls.__name__} frame -> its fields (as pymavlink decodes "
                       "them), else None.")
     return decode
+
+
+# The per-step messages' payloads without a message object (the lockstep loops, fc/daemon.py and
+# sim_bridge/bridge.py): HIL_SENSOR's values are FastSensor's first 16 fields (time_usec .. id),
+# HIL_ACTUATOR_CONTROLS's are in wire order (time_usec, flags, controls[16], mode).
+sensor_payload = _payload_decoder(MSG_HIL_SENSOR, _SENSOR_S, _SENSOR_EXTRA)
+actuator_payload = _payload_decoder(MSG_HIL_ACTUATOR_CONTROLS, _ACT_S, _ACT_EXTRA)
+_CH_GRIPPER_W = 2 + CH_GRIPPER  # the gripper channel's index in actuator_payload's values
+
+
+def payload_to_cmd(f: tuple, out: ActuatorCommand) -> ActuatorCommand:
+    """``msg_to_cmd(fast_decode_actuator(data), out)`` from ``actuator_payload(data)``: the same
+    values (the armed bit of ``mode``, motors clamped to 0..1, NaN -> 0, the gripper to -1..1)."""
+    out.time_us = f[0]
+    u = out.u
+    if f[18] & MODE_ARMED:
+        out.armed = True
+        a, b, d, e, g = f[2], f[3], f[4], f[5], f[_CH_GRIPPER_W]
+        u[0] = a if 0.0 < a < 1.0 else (1.0 if 1.0 <= a <= _FMAX else 0.0)
+        u[1] = b if 0.0 < b < 1.0 else (1.0 if 1.0 <= b <= _FMAX else 0.0)
+        u[2] = d if 0.0 < d < 1.0 else (1.0 if 1.0 <= d <= _FMAX else 0.0)
+        u[3] = e if 0.0 < e < 1.0 else (1.0 if 1.0 <= e <= _FMAX else 0.0)
+        out.gripper = g if -1.0 < g < 1.0 else (1.0 if 1.0 <= g <= _FMAX else (-1.0 if -_FMAX <= g <= -1.0 else 0.0))
+    else:
+        out.armed = False
+        u[0] = u[1] = u[2] = u[3] = 0.0
+        out.gripper = 0.0
+    return out
 
 
 fast_decode_sensor = _fast_decoder(FastSensor, MSG_HIL_SENSOR, _SENSOR_S, _SENSOR_EXTRA)

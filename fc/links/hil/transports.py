@@ -174,7 +174,12 @@ class _UdpMixin:
             data, addr = self.sock.recvfrom(65535, flags)
         except (OSError, AttributeError):  # nothing waiting, an ICMP error, no socket (as recv(1))
             return ()
-        t = _perf_ns()
+        return self.take(data, addr, _perf_ns())
+
+    def take(self, data: bytes, addr, t: int):
+        """What ``recv1`` makes of one datagram ``data`` from ``addr`` received at ``t``
+        (perf_counter_ns), for a host that called ``recvfrom`` itself (the lockstep loops' own
+        fast paths hand every datagram they do not take to this)."""
         if addr == self.peer:
             codec = self.codec
             fast = codec._fast
