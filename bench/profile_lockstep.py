@@ -36,26 +36,29 @@ class Timers:
     """Exclusive and inclusive time per named part (ns), and calls."""
 
     def __init__(self) -> None:
-        self.acc: dict[str, list[int]] = {}  # name -> [inclusive ns, exclusive ns, calls]
-        self.stack = [0]  # child time of the open frames
+        self.acc: dict[str, list[int]] = {}  # name -> [inclusive ns, exclusive ns, calls, timed calls inside]
+        self.stack = [[0, 0]]  # [child time, child calls] of the open frames
 
     def wrap(self, name: str, f):
-        rec = self.acc.setdefault(name, [0, 0, 0])
+        rec = self.acc.setdefault(name, [0, 0, 0, 0])
         stack = self.stack
         pc = _pc
 
         def timed(*a, **k):
-            stack.append(0)
+            stack.append([0, 0])
             t0 = pc()
             try:
                 return f(*a, **k)
             finally:
                 dt = pc() - t0
-                child = stack.pop()
+                child, n = stack.pop()
                 rec[0] += dt
                 rec[1] += dt - child
                 rec[2] += 1
-                stack[-1] += dt
+                rec[3] += n
+                top = stack[-1]
+                top[0] += dt
+                top[1] += 1
 
         timed.__wrapped__ = f
         return timed
@@ -84,6 +87,28 @@ def _proc_cpu_s() -> float:
     return t.user + t.system
 
 
+class _Sock:
+    """A socket whose ``recvfrom`` and ``sendto`` are timed (the loops call them on ``link.sock``)."""
+
+    def __init__(self, real, timers: Timers, recv_name: str, send_name: str) -> None:
+        self._real = real
+        self.recvfrom = timers.wrap(recv_name, real.recvfrom)
+        self.sendto = timers.wrap(send_name, real.sendto)
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
+def _wrap_sock(t: Timers, cls, recv_name: str, send_name: str) -> None:
+    orig = cls.__init__
+
+    def init(self, *a, **k):
+        orig(self, *a, **k)
+        self.sock = _Sock(self.sock, t, recv_name, send_name)
+
+    cls.__init__ = init
+
+
 class _Poller:
     """A poll object whose ``poll`` is timed (the daemon keeps the object, the loop its method)."""
 
@@ -109,14 +134,18 @@ def _install_fc(t: Timers) -> None:
                        ("_ready", "daemon._ready (gcs sockets)")):
         t.patch(D, attr, name)
     t.patch(d, "_msg_to_sensor", "decode: msg_to_sensor")
+    t.patch(d, "_sensor_payload", "decode: sensor_payload")
+    t.patch(D, "_dispatch", "daemon._dispatch (general path)")
+    _wrap_sock(t, transports.FcUdpLink, "recvfrom", "sendto reply (holds the simulator's turn)")
     t.patch(FlightStack, "step", "stack.step (battery check, glue)")
     t.patch(FlightStack, "_battery", "stack._battery (50 Hz)")
     t.patch(FlightCore, "estimate", "core.estimate")
     t.patch(FlightCore, "control", "core.control")
     t.patch(Commander, "update", "commander.update")
     t.patch(fastpath.Codec, "encode_controls", "encode: HIL_ACTUATOR_CONTROLS")
-    t.patch(transports.FcUdpLink, "send_bytes", "sendto reply (holds the simulator's turn)")
+    t.patch(transports.FcUdpLink, "send_bytes", "link.send_bytes")
     t.patch(transports._UdpMixin, "recv1", "recv1 (recvfrom + address check)")
+    t.patch(transports._UdpMixin, "take", "link.take (general path)")
     t.patch(GcsServer, "tick", "gcs.tick")
     t.patch(GcsServer, "poll", "gcs.poll")
     t.patch(GcsServer, "flush", "gcs.flush (pending texts, changes)")
@@ -159,8 +188,13 @@ def _install_sim(t: Timers) -> None:
     t.patch(fastpath.Codec, "encode_sensor", "encode: HIL_SENSOR")
     t.patch(fastpath.Codec, "encode_gps", "encode: HIL_GPS (10 Hz)")
     t.patch(fastpath.Codec, "encode_truth", "encode: HIL_STATE_QUATERNION (50 Hz)")
-    t.patch(transports.SimUdpServer, "send_bytes", "sendto")
-    t.patch(transports._UdpMixin, "recv1", "recvfrom reply (holds the fc's turn)")
+    t.patch(transports.SimUdpServer, "send_bytes", "link.send_bytes")
+    t.patch(transports._UdpMixin, "recv1", "recv1")
+    t.patch(transports._UdpMixin, "take", "link.take (general path)")
+    t.patch(b, "_actuator_payload", "decode: actuator_payload")
+    t.patch(b, "_payload_to_cmd", "decode: payload_to_cmd")
+    t.patch(b.Bridge, "_send_truth", "bridge._send_truth (50 Hz)")
+    _wrap_sock(t, transports.SimUdpServer, "recvfrom reply (holds the fc's turn)", "sendto")
     orig_codec_init = fastpath.Codec.__init__
 
     def codec_init(self, *a, **k):
@@ -171,33 +205,99 @@ def _install_sim(t: Timers) -> None:
     fastpath.Codec.__init__ = codec_init
 
 
-def _role_main(role: str, out: str, argv: list[str]) -> int:
+def _install_null(role: str) -> None:
+    """The steps replaced by constant answers: what the loops and the link cost alone."""
+    if role == "fc":
+        from fc.stack import FlightStack
+
+        real = FlightStack.step
+
+        def step(self, sample):
+            if not self.commander.armed or sample.time_us < 3_000_000:
+                return real(self, sample)
+            cmd = self.core.cmd
+            cmd.time_us = sample.time_us
+            return cmd
+
+        FlightStack.step = step
+    else:
+        from sim_bridge.world import World
+
+        real_w = World.step
+
+        def wstep(self, u, gripper=0.0):
+            if self.time_us < 3_000_000:
+                return real_w(self, u, gripper)
+            self.steps += 1
+            self.time_us = round(self.steps * 1e6 / self.rate_hz)
+            self._sample.time_us = self.time_us
+            return self._sample
+
+        World.step = wstep
+
+
+def _role_main(role: str, out: str, argv: list[str], bare: bool = False) -> int:
     t = Timers()
     cpu0 = _proc_cpu_s()
     wall0 = _pc()
+    loop_cpu = [0.0, 0.0]  # CPU time (user, system) of this process inside the lockstep loop, s
+
+    def cpu_timed(f):
+        def loop(*a, **k):
+            c0 = os.times()
+            try:
+                return f(*a, **k)
+            finally:
+                c1 = os.times()
+                loop_cpu[0] += c1.user - c0.user
+                loop_cpu[1] += c1.system - c0.system
+        return loop
+
+    if os.environ.get("PROFILE_LOCKSTEP_NULL"):  # experiment: the link alone (no estimator, controller, plant)
+        _install_null(role)
     if role == "fc":
-        _install_fc(t)
+        if not bare:
+            _install_fc(t)
         import fc.daemon as d
         from fc.cli import main
 
+        d.Daemon._loop_lockstep = cpu_timed(d.Daemon._loop_lockstep)
         t.patch(d.Daemon, "_loop_lockstep", "loop (total)")
     else:
-        _install_sim(t)
+        if not bare:
+            _install_sim(t)
         from sim_bridge import bridge as b
         from sim_bridge.cli import main
 
+        b.Bridge._run_lockstep = cpu_timed(b.Bridge._run_lockstep)
         t.patch(b.Bridge, "_run_lockstep", "loop (total)")
+
+    import gc
+
+    gc_ns = [0, 0, 0]  # time in the cyclic garbage collector, collections, start of the current one
+
+    def on_gc(phase, info):
+        if phase == "start":
+            gc_ns[2] = _pc()
+        else:
+            gc_ns[0] += _pc() - gc_ns[2]
+            gc_ns[1] += 1
+
+    gc.callbacks.append(on_gc)
 
     def dump() -> None:
         Path(out).write_text(json.dumps({"role": role, "parts": t.acc, "cpu_s": _proc_cpu_s() - cpu0,
-                                         "wall_ns": _pc() - wall0, "wrapper_ns": t.overhead_ns()}))
+                                         "loop_cpu_s": loop_cpu[0] + loop_cpu[1], "loop_sys_s": loop_cpu[1],
+                                         "wall_ns": _pc() - wall0, "gc_ns": gc_ns[0], "gc_n": gc_ns[1],
+                                         "gc_stats": gc.get_stats(),
+                                         "wrapper_ns": statistics.median(t.overhead_ns(50_000) for _ in range(5))}))
 
     atexit.register(dump)
     return main(argv)
 
 
 # -- the driver ------------------------------------------------------------------------------------
-def _run(duration_s: float, cpu: int | None, tmp: Path) -> dict:
+def _run(duration_s: float, cpu: int | None, tmp: Path, bare: bool = False) -> dict:
     from bench.sitl import SCENARIO, _take_off
     from mavlink_tools.launch import SitlStack
 
@@ -205,7 +305,7 @@ def _run(duration_s: float, cpu: int | None, tmp: Path) -> dict:
         def _spawn(self, args, name):
             role = "fc" if args[0] == "fc.cli" else "sim"
             return super()._spawn(["bench.profile_lockstep", "--role", role, "--out", str(tmp / f"{role}.json"),
-                                   "--", *args[1:]], name)
+                                   *(["--bare"] if bare else []), "--", *args[1:]], name)
 
     stats = tmp / "stats.json"
     stack = Profiled(scenario=SCENARIO, speed=0.0, duration_s=duration_s,
@@ -229,12 +329,18 @@ def breakdown(run: dict) -> dict:
     for side in ("fc", "sim"):
         parts = run[side]["parts"]
         loop = parts.get("loop (total)", [0, 0, 0])
-        per = {k: v[1] / steps / 1000.0 for k, v in parts.items() if v[2] and k != "loop (total)"}
-        per["loop itself (unwrapped code)"] = loop[1] / steps / 1000.0
+        w = run[side]["wrapper_ns"]  # a timed call's cost falls mostly on its caller: taken off the caller
+        per = {k: (v[1] - v[3] * w) / steps / 1000.0 for k, v in parts.items() if v[2] and k != "loop (total)"}
+        per["loop itself (unwrapped code)"] = (loop[1] - loop[3] * w) / steps / 1000.0
+        timed_calls = sum(v[2] for v in parts.values()) / steps
         out[side] = {"parts_us": dict(sorted(per.items(), key=lambda kv: -kv[1])),
                      "calls_per_step": {k: round(v[2] / steps, 3) for k, v in parts.items() if v[2]},
-                     "cpu_us_per_step": run[side]["cpu_s"] / steps * 1e6,  # whole process life
-                     "loop_us_per_step": loop[0] / steps / 1000.0, "wrapper_ns": run[side]["wrapper_ns"]}
+                     "cpu_us_per_step": run[side]["loop_cpu_s"] / steps * 1e6,  # in the loop (/proc)
+                     "sys_us_per_step": run[side]["loop_sys_s"] / steps * 1e6,  # of which in the kernel
+                     "loop_us_per_step": loop[0] / steps / 1000.0, "wrapper_ns": w,
+                     "timed_calls_per_step": timed_calls,
+                     "gc_us_per_step": run[side].get("gc_ns", 0) / steps / 1000.0, "gc_collections": run[side].get("gc_n", 0),
+                     "gc_stats": run[side].get("gc_stats")}
     return out
 
 
@@ -246,7 +352,10 @@ def _fmt(b: dict) -> list[str]:
         s = b[side]
         own = sum(v for k, v in s["parts_us"].items() if k != wait and k != "poll (wait)")
         lines.append(f"\n{side}: own work {own:.1f} us per step (the wait on the other side: "
-                     f"{s['parts_us'].get(wait, 0.0):.1f} us; one timer costs {s['wrapper_ns']:.0f} ns)")
+                     f"{s['parts_us'].get(wait, 0.0):.1f} us); CPU time {s['cpu_us_per_step']:.1f} us per step "
+                     f"in the loop ({s['sys_us_per_step']:.1f} of it in the kernel); {s['timed_calls_per_step']:.1f} timed calls per step at "
+                     f"{s['wrapper_ns']:.0f} ns each, taken off their callers; the garbage collector "
+                     f"{s['gc_us_per_step']:.2f} us per step ({s['gc_collections']} collections)")
         for k, v in s["parts_us"].items():
             lines.append(f"  {v:8.2f} us  {k}  ({s['calls_per_step'].get(k, 1.0):g} per step)")
     return lines
@@ -256,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--role"]:
         rest = argv[argv.index("--") + 1:] if "--" in argv else []
-        return _role_main(argv[1], argv[argv.index("--out") + 1], rest)
+        head = argv[:argv.index("--")] if "--" in argv else argv
+        return _role_main(argv[1], argv[argv.index("--out") + 1], rest, bare="--bare" in head)
     from bench.sitl import pick_cpu
 
     ap = argparse.ArgumentParser(prog="python -m bench.profile_lockstep", description=__doc__.split("\n\n")[0])
@@ -264,11 +374,13 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--repeat", type=int, default=1, help="runs; the per-part figures are medians")
     ap.add_argument("--cpu", default="auto")
     ap.add_argument("--json", default=None, help="write the breakdown here")
+    ap.add_argument("--bare", action="store_true",
+                    help="no timers: only each process's CPU time per step in its loop (and the steps/s)")
     a = ap.parse_args(argv)
     runs = []
     for _ in range(a.repeat):
         with tempfile.TemporaryDirectory() as tmp:
-            runs.append(breakdown(_run(a.duration, pick_cpu(a.cpu), Path(tmp))))
+            runs.append(breakdown(_run(a.duration, pick_cpu(a.cpu), Path(tmp), a.bare)))
     b = runs[0] if len(runs) == 1 else _median(runs)
     print("\n".join(_fmt(b)))
     if a.json:

@@ -18,6 +18,7 @@ _Parser = OneLineParser
 
 MAX_INSTANCE = 249  # MAV_SYS_ID = N + 1 <= 250 (PX4's range)
 HIL_PORT = 4560  # + N: the simulator's HIL port (PX4 SITL)
+SPIN_US_MAX = 10_000  # --spin-us: at most 10 ms of busy-waiting per sample
 
 
 def _instance(text: str) -> int:
@@ -116,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-interval", type=float, default=10.0, metavar="S",
                    help="status line every S s of wall time (default 10; 0 = never)")
     p.add_argument("--quiet", action="store_true", help="no status lines (warnings and errors only)")
+    p.add_argument("--spin-us", type=int, default=0, metavar="N",
+                   help="lockstep over UDP: busy-wait up to N us for the next HIL_SENSOR before blocking "
+                        f"(0..{SPIN_US_MAX}; default 0: off). Burns a CPU while waiting: for a core of its own "
+                        "(docs/SITL.md, \"Performance\")")
     p.add_argument("--sample-interval", type=float, default=0.0, metavar="S",
                    help="every S s of simulated time, record RSS, open descriptors and the step latency p99 "
                         "into --stats-file's 'series' (soak runs; default 0: off)")
@@ -224,6 +229,11 @@ def _main(argv: list[str] | None) -> int:
         except OSError as exc:
             return fail(f"--log-dir {args.log_dir}: {exc.strerror}")
 
+    if not 0 <= args.spin_us <= SPIN_US_MAX:
+        return fail(f"--spin-us {args.spin_us}: must be 0..{SPIN_US_MAX} us")
+    if args.spin_us and (args.realtime or sim.proto != "udp"):
+        return fail("--spin-us is for lockstep over UDP (not with --realtime or a tcp: simulator)")
+
     from fc.daemon import Daemon, DaemonConfig
 
     if not (math.isfinite(args.sample_interval) and args.sample_interval >= 0.0):
@@ -231,7 +241,7 @@ def _main(argv: list[str] | None) -> int:
     cfg = DaemonConfig(sim=sim, gcs=links, sysid=n + 1, instance=n, realtime=args.realtime, rate_hz=args.rate, log_dir=args.log_dir,
                        stats_file=args.stats_file, log_ab_s=args.log_ab, sample_every_s=args.sample_interval,
                        status_every_s=args.status_interval if args.status_interval > 0 else math.inf,
-                       quiet=args.quiet)
+                       quiet=args.quiet, spin_us=args.spin_us)
     saver = ParamSaver(store, param_path, loaded).start()  # from now on, changes persist
     try:
         daemon = Daemon(vehicle, store, cfg, saver=saver)

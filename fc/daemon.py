@@ -101,6 +101,7 @@ class DaemonConfig:
     quiet: bool = False
     log_ab_s: float = 0.0  # benchmark: > 0 turns the flight log on and off every log_ab_s of wall time
     sample_every_s: float = 0.0  # > 0: every this many s of simulated time, record RSS, descriptors, latency p99
+    spin_us: int = 0  # lockstep over UDP: busy-wait up to this long (wall us) for the next sample before blocking
 
 
 class Ring:
@@ -242,6 +243,8 @@ class Daemon:
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
+        self.spin_hits = 0  # --spin-us: samples that came while spinning
+        self.spin_misses = 0  # ... spins that ran out (then the loop blocks in poll as without)
 
     # -- issue 12: the link's file services, parameter storage and reboot -----------------------
     def _gcs_host(self):
@@ -737,6 +740,7 @@ class Daemon:
         link_fd = -1
         recvfrom = None  # the UDP socket's, when the written-out path applies
         peer = None
+        spin_ns = max(0, int(self.cfg.spin_us)) * 1000
         while not stop.set:
             now = mono()
             if now >= due or link.events:
@@ -752,6 +756,8 @@ class Daemon:
                         data, addr = recvfrom(65535, _DONTWAIT)
                     except OSError:  # nothing waiting (or an ICMP error): poll
                         data = None
+                        if spin_ns:
+                            data, addr = self._spin(recvfrom, spin_ns)
                     if data is not None:
                         t_rx = pc()
                         f = payload(data) if addr == peer else None
@@ -786,6 +792,23 @@ class Daemon:
                     on_hil(1)
                 else:
                     self._ready([fd for fd, _ in ev], 1)
+
+    def _spin(self, recvfrom, spin_ns: int):
+        """--spin-us: read the HIL socket again and again for up to ``spin_ns`` of wall time
+        (a datagram from the simulator on another CPU then costs no wake-up); (data, addr), or
+        (None, None) when nothing came (the loop then blocks in poll as without)."""
+        pc = _perf_ns
+        end = pc() + spin_ns
+        while True:
+            try:
+                got = recvfrom(65535, _DONTWAIT)
+            except OSError:
+                if pc() < end:
+                    continue
+                self.spin_misses += 1
+                return None, None
+            self.spin_hits += 1
+            return got
 
     def _fast_recv(self):
         """(the HIL socket's ``recvfrom``, the simulator's address) when the lockstep loop may read
@@ -935,6 +958,8 @@ class Daemon:
             "estimator_resets_at_rest": self.stack.estimator_resets,
             "failures_injected": self.stack.failures.injected,
         }
+        if self.cfg.spin_us > 0:
+            d["spin"] = {"us": self.cfg.spin_us, "hits": self.spin_hits, "misses": self.spin_misses}
         if self.series or self.cfg.sample_every_s > 0:
             d["series"] = list(self.series)
         g = self.gcs

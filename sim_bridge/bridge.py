@@ -59,6 +59,7 @@ class BridgeConfig:
     wait_msg_every_s: float = 3.0
     heartbeat_s: float = 1.0  # the simulator's own HEARTBEAT (wall): a restarted simulator introduces itself
     stats_path: str | None = None  # --stats-file: counters at exit (JSON)
+    spin_us: int = 0  # lockstep over plain UDP: busy-wait up to this long (wall us) for the reply before blocking
     quiet: bool = False
 
 
@@ -129,6 +130,8 @@ class Bridge:
         self.gps_sent = 0
         self.truth_sent = 0
         self.behind = 0  # realtime / paced: times the wall clock ran ahead and we resynchronised
+        self.spin_hits = 0  # --spin-us: replies that came while spinning
+        self.spin_misses = 0  # ... spins that ran out (then the blocking wait as without)
         self._t_start = 0.0
         self._status_t = 0.0
         self._status_sim_us = 0
@@ -179,6 +182,8 @@ class Bridge:
              "stall_max_ms": round(self.stall_max_s * 1e3, 3),
              "stalls_over_2x_resend": self.stalls_over,
              "gps_sent": self.gps_sent, "truth_sent": self.truth_sent, "behind": self.behind}
+        if self.cfg.spin_us > 0:
+            d["spin"] = {"us": self.cfg.spin_us, "hits": self.spin_hits, "misses": self.spin_misses}
         if isinstance(link, hil.FaultyLink):  # sim-bridge --link-loss / --link-dup
             d["link_faults"] = link.stats()
         return d
@@ -478,6 +483,7 @@ class Bridge:
         mono = time.monotonic
         end_us = self.end_us
         log = self.log
+        spin_ns = max(0, int(self.cfg.spin_us)) * 1000 if fast else 0
         while end_us is None or world.time_us < end_us:  # (_done)
             t_us = sample.time_us
             if not fast or self._poll_link_fd < 0 or link.generation != self._poll_gen or link.events:
@@ -506,10 +512,14 @@ class Bridge:
                 if log is not None:
                     log.add(world.truth_row())
                 start = mono()
-                try:
-                    data, addr = link.sock.recvfrom(65535)
-                except OSError:  # the wait's timeout (resend_s), an ICMP error
-                    data = None
+                data = None
+                if spin_ns:
+                    data, addr = self._spin(link.sock.recvfrom, spin_ns)
+                if data is None:
+                    try:
+                        data, addr = link.sock.recvfrom(65535)
+                    except OSError:  # the wait's timeout (resend_s), an ICMP error
+                        data = None
                 got = None
                 if data is not None:
                     f = payload(data) if addr == link.peer else None
@@ -546,6 +556,23 @@ class Bridge:
                     self._status()
                 if now >= self._next_hb:
                     self._heartbeat(now)
+
+    def _spin(self, recvfrom, spin_ns: int):
+        """--spin-us: read the HIL socket without blocking, again and again, for up to ``spin_ns``
+        of wall time (a reply from an fc on another CPU then costs no wake-up); (data, addr), or
+        (None, None) when nothing came (then the blocking wait as without)."""
+        pc = _perf_ns
+        end = pc() + spin_ns
+        while True:
+            try:
+                got = recvfrom(65535, _DONTWAIT)
+            except OSError:
+                if pc() < end:
+                    continue
+                self.spin_misses += 1
+                return None, None
+            self.spin_hits += 1
+            return got
 
     def _run_realtime(self) -> None:
         world, link = self.world, self.link

@@ -14,6 +14,7 @@ import sys
 from fc.cliutil import OneLineParser
 
 PROG = "sim-bridge"
+SPIN_US_MAX = 10_000  # --spin-us: at most 10 ms of busy-waiting per reply
 
 _Parser = OneLineParser
 
@@ -84,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resend-ms", type=_positive_ms, default=50.0, metavar="MS",
                    help="lockstep over UDP: resend a sample whose reply has not come within MS of wall time "
                         "(default 50)")
+    p.add_argument("--spin-us", type=_nonneg_int, default=0, metavar="N",
+                   help="lockstep over UDP: busy-wait up to N us for the fc's HIL_ACTUATOR_CONTROLS before "
+                        f"blocking (0..{SPIN_US_MAX}; default 0: off). Burns a CPU while waiting: for a core of "
+                        "its own (docs/SITL.md, \"Performance\")")
     p.add_argument("--stats-file", metavar="FILE.json",
                    help="write the counters (steps, hil.resends / dups / late, longest wait) here at exit")
     return p
@@ -160,6 +165,11 @@ def _main(argv: list[str] | None) -> int:
         scenario.duration_s if scenario_has_duration(args.scenario) else None)
     if (args.link_loss or args.link_dup) and ep.proto != "udp":
         return fail("--link-loss / --link-dup apply to the UDP link (TCP neither loses nor duplicates)")
+    if args.spin_us > SPIN_US_MAX:
+        return fail(f"--spin-us {args.spin_us}: must be 0..{SPIN_US_MAX} us")
+    if args.spin_us and (args.realtime or ep.proto != "udp" or args.link_loss or args.link_dup):
+        return fail("--spin-us is for lockstep over a plain UDP link (not with --realtime, tcp:, "
+                    "--link-loss or --link-dup)")
     if args.log:
         try:
             open(args.log, "a").close()  # fail now, with one line, rather than after the wait
@@ -186,7 +196,7 @@ def _main(argv: list[str] | None) -> int:
         duration_s=duration, speed=0.0 if args.realtime else args.speed, realtime=args.realtime,
         log_path=args.log, truth_rate_hz=args.truth_rate,
         status_every_s=args.status_interval if args.status_interval > 0 else math.inf, quiet=args.quiet,
-        resend_s=args.resend_ms * 1e-3, stats_path=args.stats_file,
+        resend_s=args.resend_ms * 1e-3, stats_path=args.stats_file, spin_us=args.spin_us,
     )
     stop = hil.StopFlag()
     bridge = None

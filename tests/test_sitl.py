@@ -634,3 +634,36 @@ def test_parameter_set_in_flight_is_logged_and_the_next_flight_log_is_whole(sitl
     for u in (first, second):
         d = u.get_dataset("fc_step").data  # (the PX4 topics are there too)
         assert len(d["timestamp"]) > 500 and (d["armed"] > 0).any()
+
+
+def test_spin_wait_both_sides_flies_the_same(sitl, tmp_path):
+    """--spin-us on both sides (off by default): the same lockstep flight as without, step for
+    step (one step per sample, none lost, repeated or late), to the same hover; while disarmed the
+    ground truth is the same row for row; the spin counters show it ran."""
+    runs = {}
+    for spin in (0, 50):
+        sim_stats = tmp_path / f"sim-stats-{spin}.json"
+        extra = ["--spin-us", str(spin)] if spin else []
+        s = sitl(duration=14.0, sim_args=["--stats-file", str(sim_stats), *extra], fc_args=extra)
+        _arm_and_takeoff(s, 2.0)
+        _fly_until_sim_exits(s)
+        truth = s.truth()
+        m = _hover_check(truth, 2.0, 11.0, 14.0)
+        st = _stop_fc(s)
+        runs[spin] = (truth, m, st, json.loads(sim_stats.read_text()))
+    (t0, m0, st0, sim0), (t1, m1, st1, sim1) = runs[0], runs[50]
+    for truth, st, sim in ((t0, st0, sim0), (t1, st1, sim1)):
+        assert st["steps"] == sim["steps"] == len(truth["t"]) == 14 * 500
+        assert st["duplicates"] == st["stale"] == st["hil"]["resends"] == 0 and not st["faults"]
+        assert sim["hil"]["resends"] == sim["hil"]["dups"] == sim["hil"]["late"] == sim["hil"]["stale"] == 0
+    assert len(t1["t"]) == len(t0["t"]) and t1["t"] == t0["t"]
+    assert abs(m1 - m0) < 0.05
+    # before the first arming both flights are the same rows (nothing depends on wall time there)
+    lift = min(_liftoff(t0), _liftoff(t1))
+    k = next(i for i, t in enumerate(t0["t"]) if t >= lift - 0.5)
+    assert k > 100 and all(t0[c][:k] == t1[c][:k] for c in ("x", "y", "z", "roll", "pitch", "yaw", "w1"))
+    assert "spin" not in st0 and "spin" not in sim0  # off by default
+    assert st1["spin"]["us"] == sim1["spin"]["us"] == 50
+    assert st1["spin"]["hits"] + st1["spin"]["misses"] > 0 and sim1["spin"]["hits"] + sim1["spin"]["misses"] > 0
+    print(f"spin 50 us: fc {st1['steps_per_s']:.0f} steps/s (without: {st0['steps_per_s']:.0f}), fc spins "
+          f"{st1['spin']}, sim spins {sim1['spin']}")
