@@ -789,7 +789,9 @@ class Daemon:
             self._services_idle()
             if ev:
                 if len(ev) == 1 and ev[0][0] == link_fd:
-                    on_hil(1)
+                    if recvfrom is None:
+                        on_hil(1)
+                    # (UDP: the written-out path above reads it, at once)
                 else:
                     self._ready([fd for fd, _ in ev], 1)
 
