@@ -1,6 +1,7 @@
 """Where each microsecond of a lockstep step goes, in both processes (issue 16).
 
     python -m bench.profile_lockstep [--duration S] [--repeat N] [--cpu auto|none|N] [--json FILE]
+                                     [--bare] [--base REV]
 
 Runs the lockstep flight of ``bench.sitl`` (mass_change, ``sim-bridge --speed 0`` + ``fc --sitl``
 over UDP, both on one CPU, take-off by a pymavlink client that then lets go) with each process
@@ -14,8 +15,13 @@ holds the simulator's whole turn (the kernel runs the woken simulator at once) a
 simulator's blocking ``recvfrom`` holds the fc's: those two are reported as the *other* side's
 turn, and the rest of each side adds up, with the kernel's context switches, to the wall time of
 a step. Also reported: each process's CPU time per step (``/proc``: user + system), which needs
-no instrumentation, and the cost of one timer wrapper (subtracted from nothing: the figures are
-as measured, the wrapper's share is stated).
+no instrumentation, and the cost of one timer wrapper (measured at exit and taken off the callers'
+own time: a timed call's overhead falls mostly on its caller).
+
+``--bare``: no timers at all, only each process's CPU time per step inside its loop (user and
+kernel, from ``os.times``) and the steps/s. ``--base REV``: the same profile of commit REV (a
+temporary git worktree with this file copied in; parts it does not have are not timed) and of
+the working tree, run alternately ``--repeat`` times each, medians side by side.
 """
 from __future__ import annotations
 
@@ -64,7 +70,10 @@ class Timers:
         return timed
 
     def patch(self, obj, attr: str, name: str | None = None) -> None:
-        setattr(obj, attr, self.wrap(name or attr, getattr(obj, attr)))
+        """Time ``obj.attr`` (skipped when an older tree, ``--base``, has no such attribute)."""
+        f = getattr(obj, attr, None)
+        if f is not None:
+            setattr(obj, attr, self.wrap(name or attr, f))
 
     def overhead_ns(self, n: int = 200_000) -> float:
         """The cost of one wrapped call (the wrapper around an empty function), ns."""
@@ -350,6 +359,11 @@ def _fmt(b: dict) -> list[str]:
     for side, wait in (("fc", "sendto reply (holds the simulator's turn)"),
                        ("sim", "recvfrom reply (holds the fc's turn)")):
         s = b[side]
+        if not s["timed_calls_per_step"] or s["timed_calls_per_step"] <= 1.0:  # --bare
+            lines.append(f"{side}: CPU time {s['cpu_us_per_step']:.1f} us per step in the loop "
+                         f"({s['sys_us_per_step']:.1f} of it in the kernel); the garbage collector "
+                         f"{s['gc_us_per_step']:.2f} us per step")
+            continue
         own = sum(v for k, v in s["parts_us"].items() if k != wait and k != "poll (wait)")
         lines.append(f"\n{side}: own work {own:.1f} us per step (the wait on the other side: "
                      f"{s['parts_us'].get(wait, 0.0):.1f} us); CPU time {s['cpu_us_per_step']:.1f} us per step "
@@ -376,7 +390,10 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--json", default=None, help="write the breakdown here")
     ap.add_argument("--bare", action="store_true",
                     help="no timers: only each process's CPU time per step in its loop (and the steps/s)")
+    ap.add_argument("--base", default=None, help="also profile this commit, alternating with the working tree")
     a = ap.parse_args(argv)
+    if a.base:
+        return _paired(a)
     runs = []
     for _ in range(a.repeat):
         with tempfile.TemporaryDirectory() as tmp:
@@ -388,6 +405,36 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     return 0
 
 
+def _paired(a) -> int:  # pragma: no cover - a measurement
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    tmp = Path(tempfile.mkdtemp(prefix="profile-"))
+    base = tmp / "base"
+    subprocess.run(["git", "worktree", "add", "--detach", "-q", str(base), a.base], cwd=root, check=True)
+    try:
+        shutil.copy(Path(__file__), base / "bench" / "profile_lockstep.py")
+        runs: dict = {"base": [], "head": []}
+        for _ in range(a.repeat):
+            for name, tree in (("base", base), ("head", root)):
+                out = tmp / f"{name}.json"
+                cmd = [sys.executable, "-m", "bench.profile_lockstep", "--duration", str(a.duration), "--cpu", a.cpu,
+                       "--json", str(out)] + (["--bare"] if a.bare else [])
+                subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=900)
+                runs[name].append(json.loads(out.read_text()))
+        med = {k: (v[0] if len(v) == 1 else _median(v)) for k, v in runs.items()}
+        for name in ("base", "head"):
+            print(f"== {name} ({a.base if name == 'base' else 'working tree'}), medians of {a.repeat} ==")
+            print("\n".join(_fmt(med[name])) + "\n")
+        if a.json:
+            Path(a.json).write_text(json.dumps({"base_rev": a.base, **med, "runs": runs}, indent=1))
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=root)
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
 def _median(runs: list[dict]) -> dict:
     out = dict(runs[0])
     out["steps_per_s"] = round(statistics.median(r["steps_per_s"] for r in runs))
@@ -396,6 +443,8 @@ def _median(runs: list[dict]) -> dict:
         keys = runs[0][side]["parts_us"].keys()
         out[side] = dict(runs[0][side])
         out[side]["parts_us"] = {k: statistics.median(r[side]["parts_us"].get(k, 0.0) for r in runs) for k in keys}
+        for k in ("cpu_us_per_step", "sys_us_per_step", "gc_us_per_step", "wrapper_ns"):
+            out[side][k] = statistics.median(r[side][k] for r in runs)
     return out
 
 
