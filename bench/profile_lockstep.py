@@ -18,7 +18,9 @@ a step. Also reported: each process's CPU time per step (``/proc``: user + syste
 no instrumentation, and the cost of one timer wrapper (measured at exit and taken off the callers'
 own time: a timed call's overhead falls mostly on its caller).
 
-``--bare``: no timers at all, only each process's CPU time per step inside its loop (user and
+``--null`` (an experiment): from t = 3 s (after the take-off command) the fc's ``FlightStack.step``
+answers with the last motor command and the simulator's ``World.step`` with the same sample, so
+what remains is the two loops, the codec, the GCS link and the kernel. ``--bare``: no timers at all, only each process's CPU time per step inside its loop (user and
 kernel, from ``os.times``) and the steps/s. ``--base REV``: the same profile of commit REV (a
 temporary git worktree with this file copied in; parts it does not have are not timed) and of
 the working tree, run alternately ``--repeat`` times each, medians side by side.
@@ -245,7 +247,7 @@ def _install_null(role: str) -> None:
         World.step = wstep
 
 
-def _role_main(role: str, out: str, argv: list[str], bare: bool = False) -> int:
+def _role_main(role: str, out: str, argv: list[str], bare: bool = False, null: bool = False) -> int:
     t = Timers()
     cpu0 = _proc_cpu_s()
     wall0 = _pc()
@@ -262,7 +264,7 @@ def _role_main(role: str, out: str, argv: list[str], bare: bool = False) -> int:
                 loop_cpu[1] += c1.system - c0.system
         return loop
 
-    if os.environ.get("PROFILE_LOCKSTEP_NULL"):  # experiment: the link alone (no estimator, controller, plant)
+    if null:  # experiment: the link alone (no estimator, commander, controller, plant after take-off)
         _install_null(role)
     if role == "fc":
         if not bare:
@@ -306,7 +308,7 @@ def _role_main(role: str, out: str, argv: list[str], bare: bool = False) -> int:
 
 
 # -- the driver ------------------------------------------------------------------------------------
-def _run(duration_s: float, cpu: int | None, tmp: Path, bare: bool = False) -> dict:
+def _run(duration_s: float, cpu: int | None, tmp: Path, bare: bool = False, null: bool = False) -> dict:
     from bench.sitl import SCENARIO, _take_off
     from mavlink_tools.launch import SitlStack
 
@@ -314,7 +316,8 @@ def _run(duration_s: float, cpu: int | None, tmp: Path, bare: bool = False) -> d
         def _spawn(self, args, name):
             role = "fc" if args[0] == "fc.cli" else "sim"
             return super()._spawn(["bench.profile_lockstep", "--role", role, "--out", str(tmp / f"{role}.json"),
-                                   *(["--bare"] if bare else []), "--", *args[1:]], name)
+                                   *(["--bare"] if bare else []), *(["--null"] if null else []), "--", *args[1:]],
+                                  name)
 
     stats = tmp / "stats.json"
     stack = Profiled(scenario=SCENARIO, speed=0.0, duration_s=duration_s,
@@ -354,7 +357,7 @@ def breakdown(run: dict) -> dict:
 
 
 def _fmt(b: dict) -> list[str]:
-    lines = [f"lockstep {b['steps_per_s']} steps/s ({1e6 / b['steps_per_s']:.1f} us per step, with the timers), "
+    lines = [f"lockstep {b['steps_per_s']} steps/s ({1e6 / b['steps_per_s']:.1f} us per step), "
              f"fc latency p50 {b['latency_us_p50']} us"]
     for side, wait in (("fc", "sendto reply (holds the simulator's turn)"),
                        ("sim", "recvfrom reply (holds the fc's turn)")):
@@ -380,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     if argv[:1] == ["--role"]:
         rest = argv[argv.index("--") + 1:] if "--" in argv else []
         head = argv[:argv.index("--")] if "--" in argv else argv
-        return _role_main(argv[1], argv[argv.index("--out") + 1], rest, bare="--bare" in head)
+        return _role_main(argv[1], argv[argv.index("--out") + 1], rest, bare="--bare" in head, null="--null" in head)
     from bench.sitl import pick_cpu
 
     ap = argparse.ArgumentParser(prog="python -m bench.profile_lockstep", description=__doc__.split("\n\n")[0])
@@ -391,13 +394,16 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--bare", action="store_true",
                     help="no timers: only each process's CPU time per step in its loop (and the steps/s)")
     ap.add_argument("--base", default=None, help="also profile this commit, alternating with the working tree")
+    ap.add_argument("--null", action="store_true",
+                    help="experiment: from t = 3 s the fc's stack.step and the simulator's World.step return at "
+                         "once (constant motors, the same sample): what the loops and the link cost alone")
     a = ap.parse_args(argv)
     if a.base:
         return _paired(a)
     runs = []
     for _ in range(a.repeat):
         with tempfile.TemporaryDirectory() as tmp:
-            runs.append(breakdown(_run(a.duration, pick_cpu(a.cpu), Path(tmp), a.bare)))
+            runs.append(breakdown(_run(a.duration, pick_cpu(a.cpu), Path(tmp), a.bare, a.null)))
     b = runs[0] if len(runs) == 1 else _median(runs)
     print("\n".join(_fmt(b)))
     if a.json:
@@ -420,7 +426,7 @@ def _paired(a) -> int:  # pragma: no cover - a measurement
             for name, tree in (("base", base), ("head", root)):
                 out = tmp / f"{name}.json"
                 cmd = [sys.executable, "-m", "bench.profile_lockstep", "--duration", str(a.duration), "--cpu", a.cpu,
-                       "--json", str(out)] + (["--bare"] if a.bare else [])
+                       "--json", str(out)] + (["--bare"] if a.bare else []) + (["--null"] if a.null else [])
                 subprocess.run(cmd, cwd=tree, check=True, capture_output=True, timeout=900)
                 runs[name].append(json.loads(out.read_text()))
         med = {k: (v[0] if len(v) == 1 else _median(v)) for k, v in runs.items()}

@@ -25,10 +25,12 @@
   the same scenario and length) and ``latency_p50_vs_inprocess_step`` (the fc's latency p50 in
   units of one in-process step).
 
-    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N] [--limit-only | --quick]
+    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N] [--limit-only | --quick | --spin US]
 
 ``--limit-only``: just the limit (ping-pong and core, a few seconds); ``--quick``: the limit and the
-plain lockstep runs with their ratios (no logging, real-time or unpinned runs).
+plain lockstep runs with their ratios (no logging, real-time or unpinned runs); ``--spin US``: the
+lockstep without and with ``--spin-us US`` on both sides, both processes on one CPU and on a CPU
+each (the child processes' CPU time per step too: what the spinning costs).
 """
 from __future__ import annotations
 
@@ -58,14 +60,20 @@ def _take_off(stack: SitlStack) -> None:
         v.close()
 
 
-def pick_cpu(cpu) -> int | None:
+def pick_cpu(cpu) -> int | tuple | None:
     """``"auto"`` -> the lowest CPU this process may run on; ``None`` / ``"none"`` -> None (no
-    pinning); a number -> that CPU."""
+    pinning); a number -> that CPU; ``"split"`` -> (sim CPU, fc CPU): the two lowest, one process
+    on each (for ``--spin-us``: each process keeps a CPU of its own)."""
     if cpu is None or cpu == "none":
         return None
     allowed = os.sched_getaffinity(0)
     if cpu == "auto":
         return min(allowed)
+    if cpu == "split":
+        if len(allowed) < 2:
+            raise ValueError("--cpu split needs two CPUs")
+        a, b = sorted(allowed)[:2]
+        return (a, b)
     if int(cpu) not in allowed:
         raise ValueError(f"CPU {cpu} is not one this process may use ({sorted(allowed)})")
     return int(cpu)
@@ -74,16 +82,72 @@ def pick_cpu(cpu) -> int | None:
 LOG_AB_S = 0.1  # logging-cost runs: logging on and off in alternate windows of this much wall time
 
 
-def _lockstep_run(duration_s: float, log: bool, cpu: int | None = None) -> dict:
+def _lockstep_run(duration_s: float, log: bool, cpu: int | tuple | None = None, spin_us: int = 0,
+                  probe=None) -> dict:
+    """One lockstep flight; the fc's --stats-file (with ``sim_stats``: the simulator's). ``cpu``:
+    one CPU for both, None (the scheduler), or (sim CPU, fc CPU); ``spin_us``: --spin-us on both."""
     with tempfile.TemporaryDirectory() as tmp:
-        stats = Path(tmp) / "stats.json"
-        args = ["--quiet", "--stats-file", str(stats)] + (["--log-ab", str(LOG_AB_S)] if log else [])
+        stats, sim_stats = Path(tmp) / "stats.json", Path(tmp) / "sim-stats.json"
+        spin = ["--spin-us", str(spin_us)] if spin_us else []
+        args = ["--quiet", "--stats-file", str(stats)] + (["--log-ab", str(LOG_AB_S)] if log else []) + spin
+        split = isinstance(cpu, tuple)
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args,
-                          sim_args=["--quiet"], log_dir=str(Path(tmp) / "logs") if log else None, cpu=cpu)
+                          sim_args=["--quiet", "--stats-file", str(sim_stats)] + spin,
+                          log_dir=str(Path(tmp) / "logs") if log else None, cpu=None if split else cpu)
         with stack:
+            if split:  # (pinned a moment after the start, before the first step)
+                for p, c in zip(stack.procs, cpu):
+                    os.sched_setaffinity(p.pid, {c})
             _take_off(stack)
+            extra = probe(stack) if probe is not None else None
             stack.wait_sim(timeout_s=duration_s * 2 + 60)
-        return json.loads(stats.read_text())
+        st = json.loads(stats.read_text())
+        if extra is not None:
+            st["probe"] = extra
+        if sim_stats.exists():
+            st["sim_stats"] = json.loads(sim_stats.read_text())
+        return st
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """utime + stime of a process (/proc), s."""
+    with open(f"/proc/{pid}/stat") as f:
+        v = f.read().rsplit(")", 1)[1].split()
+    return (int(v[11]) + int(v[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_probe(stack, settle_s: float = 0.5, window_s: float = 2.0) -> tuple[float, float]:
+    """Both processes' CPU seconds over ``window_s`` of wall time in the middle of the flight."""
+    import time
+
+    time.sleep(settle_s)
+    pids = [p.pid for p in stack.procs]
+    a, t0 = sum(_proc_cpu_s(p) for p in pids), time.monotonic()
+    time.sleep(window_s)
+    return sum(_proc_cpu_s(p) for p in pids) - a, time.monotonic() - t0
+
+
+def measure_spin(repeat: int = 3, duration_s: float = 30.0, spin_us: int = 200) -> dict:
+    """``--spin``: the lockstep without and with --spin-us on both sides, both on one CPU and on
+    a CPU each, interleaved; steps/s medians and each process's CPU time per step (``os`` times
+    of the children, which is what a spinning process costs)."""
+    cases = [("one CPU", "auto", 0), ("one CPU, spin", "auto", spin_us), ("a CPU each", "split", 0),
+             ("a CPU each, spin", "split", spin_us)]
+    res: dict = {name: [] for name, _, _ in cases}
+    for _ in range(repeat):
+        for name, cpu, sp in cases:
+            st = _lockstep_run(duration_s, log=False, cpu=pick_cpu(cpu), spin_us=sp, probe=_cpu_probe)
+            cpu_s, wall = st["probe"]  # CPU seconds of both processes over ``wall`` seconds of the flight
+            steps = st["steps_per_s"] * wall
+            res[name].append((st["steps_per_s"], cpu_s / steps * 1e6 if steps else None, st["latency_us"]["p50"],
+                              st.get("spin"), st.get("sim_stats", {}).get("spin")))
+    out = {"spin_us": spin_us}
+    for name, rows in res.items():
+        mid = sorted(rows, key=lambda r: r[0])[len(rows) // 2]
+        out[name] = {"steps_per_s": round(statistics.median(r[0] for r in rows)),
+                     "cpu_us_per_step_both": round(statistics.median(r[1] for r in rows), 1),
+                     "latency_us_p50": mid[2], "fc_spin": mid[3], "sim_spin": mid[4]}
+    return out
 
 
 def _realtime_run(duration_s: float) -> dict:
@@ -214,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     mode.add_argument("--limit-only", action="store_true", help="only the limit: ping-pong and core loop")
     mode.add_argument("--quick", action="store_true",
                       help="the limit, plain lockstep runs and in-process runs, interleaved, and their ratios")
+    mode.add_argument("--spin", type=int, default=0, metavar="US",
+                      help="lockstep without and with --spin-us US on both sides, on one CPU and on a CPU each")
     a = ap.parse_args(argv)
     if a.repeat < 1 or a.duration <= 0:
         ap.error("--repeat and --duration must be positive")
@@ -221,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
         ap.error("--cpu must be auto, none or a CPU number")
     if a.limit_only:
         res = measure_limit(repeat=a.repeat, cpu=a.cpu)
+    elif a.spin:
+        res = measure_spin(repeat=a.repeat, duration_s=a.duration, spin_us=a.spin)
     elif a.quick:
         res = measure_quick(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu)
     else:
