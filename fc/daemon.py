@@ -328,28 +328,33 @@ class Daemon:
         """estimate -> commander -> control -> one HIL_ACTUATOR_CONTROLS; then log and GCS."""
         link = self.link
         t = sample.time_us
+        stepped = False
         try:
             cmd = self.stack.step(sample)
-            fb = self._fallback
-            fb.armed = cmd.armed
-            fb.u[:] = cmd.u
+            stepped = True
         except Exception as exc:  # never die on input: answer with the previous motor command
             self._fault("sensor step", exc)
             cmd = self._fallback
             cmd.time_us = t
             cmd.gripper = 0.0
-        buf = link.codec.encode_controls(cmd, self.lockstep)  # == pack(cmd_to_msg(cmd)), byte for byte
         pc = _perf_ns
-        t_send = pc()  # the reply is complete and handed to the kernel now
-        if link.__class__ is _FcUdpLink:  # FcUdpLink.send_bytes, written out
-            try:
-                link.sock.sendto(buf, link.addr)
-                link.tx_packets += 1
-            except OSError:
-                link.tx_errors += 1
-        else:
-            link.send_bytes(buf)
-        t_sent = pc()
+        try:
+            buf = link.codec.encode_controls(cmd, self.lockstep)  # == pack(cmd_to_msg(cmd)), byte for byte
+            t_send = pc()  # the reply is complete and handed to the kernel now
+            if link.__class__ is _FcUdpLink:  # FcUdpLink.send_bytes, written out
+                try:
+                    link.sock.sendto(buf, link.addr)
+                    link.tx_packets += 1
+                except OSError:
+                    link.tx_errors += 1
+            else:
+                link.send_bytes(buf)
+            t_sent = pc()
+        finally:
+            if stepped:  # the answer to a step that raises next: this command (kept after the reply)
+                fb = self._fallback
+                fb.armed = cmd.armed
+                fb.u[:] = cmd.u
         lat, lat_s = self.latency, self.latency_send  # Ring.add, written out (every step)
         c = lat.count
         lat.a[c % lat.n] = t_send - t_rx_ns
