@@ -12,7 +12,12 @@
   step per lockstep step, strictly serial; ``lockstep_vs_limit`` (bench.sitl) divides the
   lockstep's steps/s by it.
 
-    python -m bench.limit [--repeat N] [--seconds S] [--cpu auto|none|N]
+    python -m bench.limit [--repeat N] [--seconds S] [--cpu auto|none|N] [--codec-work K ...]
+
+``--codec-work K``: the same ping-pong with K units of the fc's per-sample codec work on each side
+per round trip (decode a HIL_SENSOR with ``sensor_payload``, fill a SensorSample, encode a
+HIL_ACTUATOR_CONTROLS), and that work timed warm in a loop: what the work costs right after a
+context switch against what it costs warm (docs/BENCHMARKS.md, "Speed toward the machine's limit").
 """
 from __future__ import annotations
 
@@ -29,9 +34,29 @@ SCENARIO = ROOT / "scenarios" / "mass_change.toml"
 PING_BYTES = 77  # HIL_SENSOR as sim-bridge sends it (65-byte payload, trailing zeros trimmed, + 12)
 PONG_BYTES = 93  # HIL_ACTUATOR_CONTROLS armed (81-byte payload + 12)
 
+# K units of the fc's per-sample codec work (sys.argv[-1]); glue() does them
+_WORK = r"""
+import sys
+K = int(sys.argv[-1])
+if K:
+    from fc.links import hil
+    from fc.messages import ActuatorCommand, SensorSample
+    _c = hil.Codec(1, 1)
+    _s = SensorSample(time_us=2000, az=-9.8, abs_pressure_hpa=1000.0)
+    _cmd = ActuatorCommand(armed=True, u=[0.5, 0.5, 0.5, 0.5])
+    _buf = _c.encode_sensor(_s)
+    _dec = hil.sensor_payload
+def glue():
+    for _ in range(K):
+        s = _s
+        (s.time_us, s.ax, s.ay, s.az, s.gx, s.gy, s.gz, s.mx, s.my, s.mz, s.abs_pressure_hpa, _, s.pressure_alt_m,
+         s.temperature_c, fu, _) = _dec(_buf)
+        _cmd.time_us = s.time_us
+        _c.encode_controls(_cmd)
+"""
 # the echo side: a blocking socket, recvfrom -> sendto, until the parent closes its stdin
-_ECHO = r"""
-import socket, sys
+_ECHO = _WORK + r"""
+import socket
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.bind(("127.0.0.1", 0))
 print(s.getsockname()[1], flush=True)
@@ -43,33 +68,45 @@ try:
         data, addr = recvfrom(2048)
         if len(data) == 1:
             break
+        if K:
+            glue()
         sendto(reply, addr)
 except OSError:
     pass
 """
 # the timing side: round trips for ``seconds`` of wall time (after a short warm-up)
-_PING = r"""
-import json, socket, sys, time
+_PING = _WORK + r"""
+import json, socket, time
 port, n_ping, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.connect(("127.0.0.1", port))
 s.settimeout(5.0)
 ping = bytes(n_ping)
 send, recv, pc = s.send, s.recv, time.perf_counter
+warm = None
+if K:
+    t0 = pc()
+    for _ in range(5000):
+        glue()
+    warm = (pc() - t0) / 5000 * 1e6
 for _ in range(2000):
     send(ping); recv(2048)
+    if K:
+        glue()
 n = 0
 t0 = pc()
 end = t0 + seconds
 while True:
     for _ in range(1000):
         send(ping); recv(2048)
+        if K:
+            glue()
     n += 1000
     t = pc()
     if t >= end:
         break
 s.send(b"x")
-print(json.dumps({"rt_per_s": n / (t - t0)}))
+print(json.dumps({"rt_per_s": n / (t - t0), "work_warm_us": warm}))
 """
 
 
@@ -77,18 +114,20 @@ def _pin(cpu: int | None):
     return (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
 
 
-def udp_pingpong(seconds: float = 2.0, cpu: int | None = None) -> float:
+def udp_pingpong(seconds: float = 2.0, cpu: int | None = None, work: int = 0, full: bool = False):
     """Round trips per second of a bare UDP ping-pong between two processes (both on ``cpu`` if
-    given, as the lockstep pair)."""
-    echo = subprocess.Popen([sys.executable, "-c", _ECHO, str(PONG_BYTES)], stdout=subprocess.PIPE, text=True,
-                            preexec_fn=_pin(cpu))
+    given, as the lockstep pair); ``work``: units of codec work per side and round trip (``full``:
+    the result dict, with the work's warm cost in us)."""
+    echo = subprocess.Popen([sys.executable, "-c", _ECHO, str(PONG_BYTES), str(work)], stdout=subprocess.PIPE,
+                            text=True, preexec_fn=_pin(cpu), cwd=ROOT)
     try:
         port = int(echo.stdout.readline())
-        r = subprocess.run([sys.executable, "-c", _PING, str(port), str(PING_BYTES), str(seconds)],
-                           capture_output=True, text=True, timeout=seconds + 60, preexec_fn=_pin(cpu))
+        r = subprocess.run([sys.executable, "-c", _PING, str(port), str(PING_BYTES), str(seconds), str(work)],
+                           capture_output=True, text=True, timeout=seconds + 60, preexec_fn=_pin(cpu), cwd=ROOT)
         if r.returncode != 0:
             raise RuntimeError(f"ping-pong failed: {r.stderr.strip().splitlines()[-1:]}")
-        return json.loads(r.stdout.strip().splitlines()[-1])["rt_per_s"]
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        return res if full else res["rt_per_s"]
     finally:
         try:
             echo.wait(timeout=10)
@@ -139,7 +178,21 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--seconds", type=float, default=2.0, help="wall seconds per ping-pong run")
     ap.add_argument("--core-seconds", type=float, default=20.0, help="simulated seconds per core run")
     ap.add_argument("--cpu", default="auto", help="auto (default): both processes on one CPU; none; or a CPU number")
+    ap.add_argument("--codec-work", type=int, nargs="*", default=None, metavar="K",
+                    help="ping-pong with K units of codec work per side (several K: one run each, interleaved)")
     a = ap.parse_args(argv)
+    if a.codec_work:
+        rows: dict = {k: [] for k in a.codec_work}
+        for _ in range(a.repeat):
+            for k in a.codec_work:
+                rows[k].append(udp_pingpong(a.seconds, pick_cpu(a.cpu), k, full=True))
+        out = {}
+        for k, rs in rows.items():
+            rt = statistics.median(1e6 / r["rt_per_s"] for r in rs)
+            warm = statistics.median(r["work_warm_us"] for r in rs) if k else 0.0
+            out[f"work {k}"] = {"round_trip_us": round(rt, 1), "work_warm_us_per_side": round(warm, 2)}
+        print(json.dumps(out, indent=1))
+        return 0
     print(json.dumps(measure(a.repeat, pick_cpu(a.cpu), a.seconds, a.core_seconds), indent=1))
     return 0
 
