@@ -771,10 +771,7 @@ class Daemon:
                                 continue
                             f = None  # (a bad or foreign datagram: on to the poll, as recv1's empty answer)
                         if f is not None:
-                            try:  # the next sample: Codec.feed's count, _on_sensor and msg_to_sensor, written out
-                                link.codec.fast_rx += 1
-                                link.rx_packets += 1
-                                self._last_sensor_wall = link.last_rx_wall = mono()
+                            try:  # the next sample: _on_sensor and msg_to_sensor, written out
                                 (sample.time_us, sample.ax, sample.ay, sample.az, sample.gx, sample.gy,
                                  sample.gz, sample.mx, sample.my, sample.mz, sample.abs_pressure_hpa, _,
                                  sample.pressure_alt_m, sample.temperature_c, fu, _) = f
@@ -782,6 +779,10 @@ class Daemon:
                                 self._step(sample, t_rx)
                             except Exception as exc:
                                 self._fault(f"HIL message {_SENSOR}", exc)
+                            finally:  # the receive's counters (Codec.feed's, recv1's), after the reply
+                                link.codec.fast_rx += 1
+                                link.rx_packets += 1
+                                self._last_sensor_wall = link.last_rx_wall = mono()
                             continue
             wait = due - now
             if wait > IDLE_PUMP_S and self.gcs.services.active:
