@@ -464,9 +464,9 @@ class Bridge:
         wait, the common case is written out here (docs/SITL.md, "Performance"): the sample
         encoded and sent, one blocking ``recvfrom``, :func:`fc.links.hil.actuator_payload` (no
         message object) and, for the reply to this sample from the fc, the command filled in
-        place. Anything else (ground truth's and GPS's turn in :meth:`_emit_extras`, another
-        datagram, no reply within resend_s) goes through the general path, which does what it
-        always did."""
+        place (HIL_GPS and ground truth, when due, are sent as :meth:`_emit` sends them). Anything
+        else (another datagram, no reply within resend_s, a new fc, the first step) goes through
+        the general path, which does what it always did."""
         world = self.world
         speed = self.cfg.speed
         sample = world.first_sample()
