@@ -1,7 +1,7 @@
 """Where each microsecond of a lockstep step goes, in both processes (issue 16).
 
     python -m bench.profile_lockstep [--duration S] [--repeat N] [--cpu auto|none|N] [--json FILE]
-                                     [--bare] [--base REV]
+                                     [--bare] [--null] [--icount] [--base REV]
 
 Runs the lockstep flight of ``bench.sitl`` (mass_change, ``sim-bridge --speed 0`` + ``fc --sitl``
 over UDP, both on one CPU, take-off by a pymavlink client that then lets go) with each process
@@ -23,7 +23,9 @@ answers with the last motor command and the simulator's ``World.step`` with the 
 what remains is the two loops, the codec, the GCS link and the kernel. ``--bare``: no timers at all, only each process's CPU time per step inside its loop (user and
 kernel, from ``os.times``) and the steps/s. ``--base REV``: the same profile of commit REV (a
 temporary git worktree with this file copied in; parts it does not have are not timed) and of
-the working tree, run alternately ``--repeat`` times each, medians side by side.
+the working tree, run alternately ``--repeat`` times each, medians side by side. ``--icount``:
+instructions per step of each process instead (valgrind's callgrind; the vehicle on the ground),
+the one measure here that this shared VM's load does not move.
 """
 from __future__ import annotations
 
@@ -394,12 +396,17 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--bare", action="store_true",
                     help="no timers: only each process's CPU time per step in its loop (and the steps/s)")
     ap.add_argument("--base", default=None, help="also profile this commit, alternating with the working tree")
+    ap.add_argument("--icount", action="store_true",
+                    help="instructions per step of each process under valgrind (slow: minutes), two runs of 2 and 6 s")
     ap.add_argument("--null", action="store_true",
                     help="experiment: from t = 3 s the fc's stack.step and the simulator's World.step return at "
                          "once (constant motors, the same sample): what the loops and the link cost alone")
     a = ap.parse_args(argv)
     if a.base:
         return _paired(a)
+    if a.icount:
+        print(json.dumps(icount(Path(__file__).resolve().parent.parent), indent=1))
+        return 0
     runs = []
     for _ in range(a.repeat):
         with tempfile.TemporaryDirectory() as tmp:
@@ -409,6 +416,49 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     if a.json:
         Path(a.json).write_text(json.dumps(b, indent=1))
     return 0
+
+
+def icount(tree: Path, seconds: tuple[float, float] = (2.0, 6.0)) -> dict:  # pragma: no cover - a measurement
+    """Instructions per lockstep step of each process (valgrind's callgrind counts instructions,
+    not seconds: nearly the same every run, whatever else the machine does). Two lockstep runs of
+    different length, both processes under callgrind on one CPU, the vehicle on the ground (no
+    take-off: no client); start-up and shut-down cancel out in the difference."""
+    import re
+    import signal
+    import subprocess
+
+    from mavlink_tools.launch import free_port
+
+    def run(duration: float) -> tuple[int, int, int]:
+        with tempfile.TemporaryDirectory() as tmp:
+            ep = f"udp:127.0.0.1:{free_port()}"
+            vg = ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null"]
+            pin = _pin0
+            sim = subprocess.Popen(vg + [sys.executable, "-m", "sim_bridge.cli", "--listen", ep, "--scenario",
+                                         "scenarios/mass_change.toml", "--speed", "0", "--duration", str(duration),
+                                         "--quiet"], cwd=tree, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                   text=True, preexec_fn=pin)
+            time.sleep(1.0)
+            fc = subprocess.Popen(vg + [sys.executable, "-m", "fc.cli", "--sitl", "--sim", ep, "--gcs",
+                                        f"udp:127.0.0.1:{free_port()}", "--quiet", "--param-file", "none",
+                                        "--stats-file", f"{tmp}/s.json"], cwd=tree, stderr=subprocess.PIPE,
+                                  stdout=subprocess.DEVNULL, text=True, preexec_fn=pin)
+            try:
+                _, se = sim.communicate(timeout=3600)
+            finally:
+                fc.send_signal(signal.SIGTERM)
+                _, fe = fc.communicate(timeout=600)
+            n = [int(re.search(r"Collected : (\d+)", e).group(1)) for e in (se, fe)]
+            return n[0], n[1], json.loads(Path(f"{tmp}/s.json").read_text())["steps"]
+
+    a, b = run(seconds[0]), run(seconds[1])
+    steps = b[2] - a[2]
+    return {"sim_instructions_per_step": round((b[0] - a[0]) / steps), "fc_instructions_per_step":
+            round((b[1] - a[1]) / steps), "steps": [a[2], b[2]]}
+
+
+def _pin0():
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 
 
 def _paired(a) -> int:  # pragma: no cover - a measurement
@@ -421,6 +471,12 @@ def _paired(a) -> int:  # pragma: no cover - a measurement
     subprocess.run(["git", "worktree", "add", "--detach", "-q", str(base), a.base], cwd=root, check=True)
     try:
         shutil.copy(Path(__file__), base / "bench" / "profile_lockstep.py")
+        if a.icount:
+            res = {"base": icount(base), "head": icount(root)}
+            print(json.dumps(res, indent=1))
+            if a.json:
+                Path(a.json).write_text(json.dumps({"base_rev": a.base, **res}, indent=1))
+            return 0
         runs: dict = {"base": [], "head": []}
         for _ in range(a.repeat):
             for name, tree in (("base", base), ("head", root)):
