@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spin-us", type=int, default=0, metavar="N",
                    help="lockstep over UDP: busy-wait up to N us for the next HIL_SENSOR before blocking "
                         f"(0..{SPIN_US_MAX}; default 0: off). Burns a CPU while waiting: for a core of its own "
-                        "(docs/SITL.md, \"Performance\")")
+                        "(docs/SITL.md, \"Command lines\")")
     p.add_argument("--sample-interval", type=float, default=0.0, metavar="S",
                    help="every S s of simulated time, record RSS, open descriptors and the step latency p99 "
                         "into --stats-file's 'series' (soak runs; default 0: off)")

@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spin-us", type=_nonneg_int, default=0, metavar="N",
                    help="lockstep over UDP: busy-wait up to N us for the fc's HIL_ACTUATOR_CONTROLS before "
                         f"blocking (0..{SPIN_US_MAX}; default 0: off). Burns a CPU while waiting: for a core of "
-                        "its own (docs/SITL.md, \"Performance\")")
+                        "its own (docs/SITL.md, \"Command lines\")")
     p.add_argument("--stats-file", metavar="FILE.json",
                    help="write the counters (steps, hil.resends / dups / late, longest wait) here at exit")
     return p

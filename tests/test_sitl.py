@@ -667,3 +667,25 @@ def test_spin_wait_both_sides_flies_the_same(sitl, tmp_path):
     assert st1["spin"]["hits"] + st1["spin"]["misses"] > 0 and sim1["spin"]["hits"] + sim1["spin"]["misses"] > 0
     print(f"spin 50 us: fc {st1['steps_per_s']:.0f} steps/s (without: {st0['steps_per_s']:.0f}), fc spins "
           f"{st1['spin']}, sim spins {sim1['spin']}")
+
+
+def test_spin_us_bad_arguments_one_line_exit_2(procs):
+    """--spin-us out of range, or where it does not apply (real time, TCP, a lossy link): one line,
+    exit 2, on both sides."""
+    sim = f"udp:127.0.0.1:{free_port()}"
+    for args, needle in ((["--spin-us", "-1"], "--spin-us -1: must be 0..10000"),
+                         (["--spin-us", "10001"], "--spin-us 10001: must be 0..10000"),
+                         (["--spin-us", "50", "--realtime"], "--spin-us is for lockstep over UDP"),
+                         (["--spin-us", "x"], "--spin-us")):
+        line = _one_line_error(start_fc(procs, sim, free_port(), *args), 2)
+        assert needle in line and line.startswith("fc: error:"), (args, line)
+    line = _one_line_error(procs("fc", "fc.cli", "--sitl", "--sim", f"tcp:127.0.0.1:{free_port()}",
+                                 "--spin-us", "50"), 2)
+    assert "--spin-us is for lockstep over UDP" in line, line
+    for args, needle in ((["--spin-us", "-1"], "--spin-us"), (["--spin-us", "20000"], "must be 0..10000"),
+                         (["--spin-us", "50", "--realtime"], "plain UDP link"),
+                         (["--spin-us", "50", "--link-loss", "0.1"], "plain UDP link"),
+                         (["--spin-us", "50", "--listen", f"tcp:127.0.0.1:{free_port()}"], "plain UDP link")):
+        listen = [] if "--listen" in args else ["--listen", sim]
+        line = _one_line_error(procs("sim-bridge", "sim_bridge.cli", *listen, *args), 2)
+        assert needle in line and line.startswith("sim-bridge: error:"), (args, line)
