@@ -16,8 +16,21 @@
   "Performance"): lockstep is strictly serial, so one CPU loses no parallelism, and on this kind of
   VM a wake-up across CPUs costs more than the whole step. ``lockstep_steps_per_s_unpinned`` is the
   same flight left to the scheduler (median of ``repeat`` runs), ``lockstep_pinning_gain`` the ratio.
+- The limit, measured in the same run, each round interleaved with the lockstep runs (bench/limit.py):
+  ``udp_pingpong_rt_per_s`` (a bare UDP ping-pong between two processes pinned as the lockstep pair),
+  ``core_steps_per_s`` (the bare in-process step: plant, sensors, estimator, controller; no
+  commander, GCS or logging; in this process, as ``inprocess_steps_per_s``), their serial sum
+  ``lockstep_limit_steps_per_s`` = 1 / (1 / ping-pong + 1 / core) and ``lockstep_vs_limit`` =
+  lockstep steps/s / that. With ``inprocess``: ``inprocess_vs_core`` (in-process loop / core loop,
+  the same scenario and length) and ``latency_p50_vs_inprocess_step`` (the fc's latency p50 in
+  units of one in-process step).
 
-    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N]
+    python -m bench.sitl [--repeat N] [--duration S] [--cpu auto|none|N] [--limit-only | --quick | --spin US]
+
+``--limit-only``: just the limit (ping-pong and core, a few seconds); ``--quick``: the limit and the
+plain lockstep runs with their ratios (no logging, real-time or unpinned runs); ``--spin US``: the
+lockstep without and with ``--spin-us US`` on both sides, both processes on one CPU and on a CPU
+each (the child processes' CPU time per step too: what the spinning costs).
 """
 from __future__ import annotations
 
@@ -28,6 +41,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
+from bench import limit
 from mavlink_tools.client import Vehicle
 from mavlink_tools.launch import SitlStack, repo_root
 
@@ -46,14 +60,20 @@ def _take_off(stack: SitlStack) -> None:
         v.close()
 
 
-def pick_cpu(cpu) -> int | None:
+def pick_cpu(cpu) -> int | tuple | None:
     """``"auto"`` -> the lowest CPU this process may run on; ``None`` / ``"none"`` -> None (no
-    pinning); a number -> that CPU."""
+    pinning); a number -> that CPU; ``"split"`` -> (sim CPU, fc CPU): the two lowest, one process
+    on each (for ``--spin-us``: each process keeps a CPU of its own)."""
     if cpu is None or cpu == "none":
         return None
     allowed = os.sched_getaffinity(0)
     if cpu == "auto":
         return min(allowed)
+    if cpu == "split":
+        if len(allowed) < 2:
+            raise ValueError("--cpu split needs two CPUs")
+        a, b = sorted(allowed)[:2]
+        return (a, b)
     if int(cpu) not in allowed:
         raise ValueError(f"CPU {cpu} is not one this process may use ({sorted(allowed)})")
     return int(cpu)
@@ -62,16 +82,72 @@ def pick_cpu(cpu) -> int | None:
 LOG_AB_S = 0.1  # logging-cost runs: logging on and off in alternate windows of this much wall time
 
 
-def _lockstep_run(duration_s: float, log: bool, cpu: int | None = None) -> dict:
+def _lockstep_run(duration_s: float, log: bool, cpu: int | tuple | None = None, spin_us: int = 0,
+                  probe=None) -> dict:
+    """One lockstep flight; the fc's --stats-file (with ``sim_stats``: the simulator's). ``cpu``:
+    one CPU for both, None (the scheduler), or (sim CPU, fc CPU); ``spin_us``: --spin-us on both."""
     with tempfile.TemporaryDirectory() as tmp:
-        stats = Path(tmp) / "stats.json"
-        args = ["--quiet", "--stats-file", str(stats)] + (["--log-ab", str(LOG_AB_S)] if log else [])
+        stats, sim_stats = Path(tmp) / "stats.json", Path(tmp) / "sim-stats.json"
+        spin = ["--spin-us", str(spin_us)] if spin_us else []
+        args = ["--quiet", "--stats-file", str(stats)] + (["--log-ab", str(LOG_AB_S)] if log else []) + spin
+        split = isinstance(cpu, tuple)
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args,
-                          sim_args=["--quiet"], log_dir=str(Path(tmp) / "logs") if log else None, cpu=cpu)
+                          sim_args=["--quiet", "--stats-file", str(sim_stats)] + spin,
+                          log_dir=str(Path(tmp) / "logs") if log else None, cpu=None if split else cpu)
         with stack:
+            if split:  # (pinned a moment after the start, before the first step)
+                for p, c in zip(stack.procs, cpu):
+                    os.sched_setaffinity(p.pid, {c})
             _take_off(stack)
+            extra = probe(stack) if probe is not None else None
             stack.wait_sim(timeout_s=duration_s * 2 + 60)
-        return json.loads(stats.read_text())
+        st = json.loads(stats.read_text())
+        if extra is not None:
+            st["probe"] = extra
+        if sim_stats.exists():
+            st["sim_stats"] = json.loads(sim_stats.read_text())
+        return st
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """utime + stime of a process (/proc), s."""
+    with open(f"/proc/{pid}/stat") as f:
+        v = f.read().rsplit(")", 1)[1].split()
+    return (int(v[11]) + int(v[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_probe(stack, settle_s: float = 0.5, window_s: float = 2.0) -> tuple[float, float]:
+    """Both processes' CPU seconds over ``window_s`` of wall time in the middle of the flight."""
+    import time
+
+    time.sleep(settle_s)
+    pids = [p.pid for p in stack.procs]
+    a, t0 = sum(_proc_cpu_s(p) for p in pids), time.monotonic()
+    time.sleep(window_s)
+    return sum(_proc_cpu_s(p) for p in pids) - a, time.monotonic() - t0
+
+
+def measure_spin(repeat: int = 3, duration_s: float = 30.0, spin_us: int = 200) -> dict:
+    """``--spin``: the lockstep without and with --spin-us on both sides, both on one CPU and on
+    a CPU each, interleaved; steps/s medians and each process's CPU time per step (``os`` times
+    of the children, which is what a spinning process costs)."""
+    cases = [("one CPU", "auto", 0), ("one CPU, spin", "auto", spin_us), ("a CPU each", "split", 0),
+             ("a CPU each, spin", "split", spin_us)]
+    res: dict = {name: [] for name, _, _ in cases}
+    for _ in range(repeat):
+        for name, cpu, sp in cases:
+            st = _lockstep_run(duration_s, log=False, cpu=pick_cpu(cpu), spin_us=sp, probe=_cpu_probe)
+            cpu_s, wall = st["probe"]  # CPU seconds of both processes over ``wall`` seconds of the flight
+            steps = st["steps_per_s"] * wall
+            res[name].append((st["steps_per_s"], cpu_s / steps * 1e6 if steps else None, st["latency_us"]["p50"],
+                              st.get("spin"), st.get("sim_stats", {}).get("spin")))
+    out = {"spin_us": spin_us}
+    for name, rows in res.items():
+        mid = sorted(rows, key=lambda r: r[0])[len(rows) // 2]
+        out[name] = {"steps_per_s": round(statistics.median(r[0] for r in rows)),
+                     "cpu_us_per_step_both": round(statistics.median(r[1] for r in rows), 1),
+                     "latency_us_p50": mid[2], "fc_spin": mid[3], "sim_spin": mid[4]}
+    return out
 
 
 def _realtime_run(duration_s: float) -> dict:
@@ -85,15 +161,85 @@ def _realtime_run(duration_s: float) -> dict:
         return json.loads(stats.read_text())
 
 
+CORE_S = 20.0  # simulated seconds of each core-loop run (as bench.__main__.inprocess_speed)
+PINGPONG_S = 2.0  # wall seconds of each ping-pong run
+
+
+def _core_run() -> float:
+    from sim_bridge.inprocess import core_steps_per_s
+    from sim_bridge.scenario import load_scenario
+
+    return core_steps_per_s(load_scenario(SCENARIO), CORE_S)
+
+
+def _limit(pp: list[float], co: list[float]) -> dict:
+    p, c = statistics.median(pp), statistics.median(co)
+    return {"udp_pingpong_rt_per_s": round(p), "core_steps_per_s": round(c),
+            "lockstep_limit_steps_per_s": round(limit.limit_of(p, c))}
+
+
+def measure_limit(repeat: int = 3, cpu="auto") -> dict:
+    """The limit alone (``--limit-only``): ping-pong and core loop, medians of ``repeat``."""
+    core = pick_cpu(cpu)
+    pp, co = [], []
+    for _ in range(repeat):
+        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        co.append(_core_run())
+    return _limit(pp, co)
+
+
+def measure_quick(repeat: int = 3, duration_s: float = 30.0, cpu="auto") -> dict:
+    """``--quick``: the limit and plain lockstep runs, interleaved; the ratios of the issue."""
+    core = pick_cpu(cpu)
+    pp, co, inp, plain = [], [], [], []
+    for _ in range(repeat):
+        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        co.append(_core_run())
+        inp.append(_inprocess_run())
+        plain.append(_lockstep_run(duration_s, log=False, cpu=core))
+    out = _limit(pp, co)
+    med = statistics.median(s["steps_per_s"] for s in plain)
+    mid = sorted(plain, key=lambda s: s["steps_per_s"])[len(plain) // 2]
+    ip = statistics.median(inp)
+    out.update({"lockstep_steps_per_s": round(med), "inprocess_steps_per_s": round(ip),
+                "latency_us_p50": mid["latency_us"]["p50"], "lockstep_cpu": _cpu_txt(core)})
+    out.update(_ratios(out, med, ip))
+    return out
+
+
+def _inprocess_run() -> float:
+    from sim_bridge.inprocess import run
+    from sim_bridge.scenario import load_scenario
+
+    return run(load_scenario(SCENARIO), controller="asmc", duration_s=CORE_S, record=False).steps_per_s
+
+
+def _cpu_txt(core: int | None) -> str:
+    return "unpinned" if core is None else f"both on CPU {core}"
+
+
+def _ratios(out: dict, lockstep: float, inprocess: float | None) -> dict:
+    r = {"lockstep_vs_limit": round(lockstep / out["lockstep_limit_steps_per_s"], 3)}
+    if inprocess:
+        r["lockstep_vs_inprocess"] = round(lockstep / inprocess, 3)
+        r["inprocess_vs_core"] = round(inprocess / out["core_steps_per_s"], 3)
+        if out.get("latency_us_p50") is not None:
+            r["latency_p50_vs_inprocess_step"] = round(out["latency_us_p50"] * inprocess * 1e-6, 3)
+    return r
+
+
 def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float = 60.0,
             cpu="auto", unpinned: bool = True) -> dict:
     core = pick_cpu(cpu)
     # This VM's speed drifts by 10-25 % from one run to the next (even from one second to the
     # next), far more than the logging cost: runs without and with logging would compare the
     # drift. So the logging cost comes from within one run: the fc logs in every other window of
-    # LOG_AB_S wall seconds (--log-ab) and sums steps and wall time per state.
-    plain, logged = [], []
+    # LOG_AB_S wall seconds (--log-ab) and sums steps and wall time per state. The limit's runs
+    # (ping-pong, core loop) go in the same rounds, so the ratio to it sees the same drift.
+    plain, logged, pp, co = [], [], [], []
     for _ in range(repeat):
+        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        co.append(_core_run())
         plain.append(_lockstep_run(duration_s, log=False, cpu=core))
         logged.append(_lockstep_run(duration_s, log=True, cpu=core))
     sps = [s["steps_per_s"] for s in plain]
@@ -112,14 +258,14 @@ def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float =
         "rt_lateness_us_p50": rt["lateness_us"]["p50"],
         "rt_lateness_us_p99": rt["lateness_us"]["p99"],
         "rt_missed_pct": round(rt["missed_pct"], 3),
-        "lockstep_cpu": "unpinned" if core is None else f"both on CPU {core}",
+        "lockstep_cpu": _cpu_txt(core),
     }
+    out.update(_limit(pp, co))
     if core is not None and unpinned:
         free = statistics.median(_lockstep_run(duration_s, log=False)["steps_per_s"] for _ in range(repeat))
         out["lockstep_steps_per_s_unpinned"] = round(free)
         out["lockstep_pinning_gain"] = round(med / free, 2) if free else None
-    if inprocess:
-        out["lockstep_vs_inprocess"] = round(med / inprocess, 3)
+    out.update(_ratios(out, med, inprocess))
     return out
 
 
@@ -128,12 +274,26 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--repeat", type=int, default=1, help="runs per figure (median); default 1")
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per lockstep run")
     ap.add_argument("--cpu", default="auto", help="auto (default): both processes on one CPU; none; or a CPU number")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--limit-only", action="store_true", help="only the limit: ping-pong and core loop")
+    mode.add_argument("--quick", action="store_true",
+                      help="the limit, plain lockstep runs and in-process runs, interleaved, and their ratios")
+    mode.add_argument("--spin", type=int, default=0, metavar="US",
+                      help="lockstep without and with --spin-us US on both sides, on one CPU and on a CPU each")
     a = ap.parse_args(argv)
     if a.repeat < 1 or a.duration <= 0:
         ap.error("--repeat and --duration must be positive")
     if a.cpu not in ("auto", "none") and not a.cpu.isdigit():
         ap.error("--cpu must be auto, none or a CPU number")
-    print(json.dumps(measure(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu), indent=1))
+    if a.limit_only:
+        res = measure_limit(repeat=a.repeat, cpu=a.cpu)
+    elif a.spin:
+        res = measure_spin(repeat=a.repeat, duration_s=a.duration, spin_us=a.spin)
+    elif a.quick:
+        res = measure_quick(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu)
+    else:
+        res = measure(repeat=a.repeat, duration_s=a.duration, cpu=a.cpu)
+    print(json.dumps(res, indent=1))
     return 0
 
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import socket
 import sys
 import time
 import traceback
@@ -52,6 +53,7 @@ from array import array
 from dataclasses import dataclass, field
 
 from fc.links import hil
+from fc.links.hil.convert import _WHOLE_GROUPS
 from fc.messages import ActuatorCommand, GpsSample, SensorSample
 from fc.modes import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING
 
@@ -76,6 +78,11 @@ _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 _FastSensor = hil.FastSensor
 _msg_to_sensor = hil.msg_to_sensor
+_sensor_payload = hil.sensor_payload
+_FcUdpLink = hil.FcUdpLink
+_whole_groups = hil.whole_groups
+_whole_groups_get = _WHOLE_GROUPS.get
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 
 
 @dataclass
@@ -94,6 +101,7 @@ class DaemonConfig:
     quiet: bool = False
     log_ab_s: float = 0.0  # benchmark: > 0 turns the flight log on and off every log_ab_s of wall time
     sample_every_s: float = 0.0  # > 0: every this many s of simulated time, record RSS, descriptors, latency p99
+    spin_us: int = 0  # lockstep over UDP: busy-wait up to this long (wall us) for the next sample before blocking
 
 
 class Ring:
@@ -235,6 +243,8 @@ class Daemon:
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
+        self.spin_hits = 0  # --spin-us: samples that came while spinning
+        self.spin_misses = 0  # ... spins that ran out (then the loop blocks in poll as without)
 
     # -- issue 12: the link's file services, parameter storage and reboot -----------------------
     def _gcs_host(self):
@@ -318,21 +328,33 @@ class Daemon:
         """estimate -> commander -> control -> one HIL_ACTUATOR_CONTROLS; then log and GCS."""
         link = self.link
         t = sample.time_us
+        stepped = False
         try:
             cmd = self.stack.step(sample)
-            fb = self._fallback
-            fb.armed = cmd.armed
-            fb.u[:] = cmd.u
+            stepped = True
         except Exception as exc:  # never die on input: answer with the previous motor command
             self._fault("sensor step", exc)
             cmd = self._fallback
             cmd.time_us = t
             cmd.gripper = 0.0
-        buf = link.codec.encode_controls(cmd, self.lockstep)  # == pack(cmd_to_msg(cmd)), byte for byte
         pc = _perf_ns
-        t_send = pc()  # the reply is complete and handed to the kernel now
-        link.send_bytes(buf)
-        t_sent = pc()
+        try:
+            buf = link.codec.encode_controls(cmd, self.lockstep)  # == pack(cmd_to_msg(cmd)), byte for byte
+            t_send = pc()  # the reply is complete and handed to the kernel now
+            if link.__class__ is _FcUdpLink:  # FcUdpLink.send_bytes, written out
+                try:
+                    link.sock.sendto(buf, link.addr)
+                    link.tx_packets += 1
+                except OSError:
+                    link.tx_errors += 1
+            else:
+                link.send_bytes(buf)
+            t_sent = pc()
+        finally:
+            if stepped:  # the answer to a step that raises next: this command (kept after the reply)
+                fb = self._fallback
+                fb.armed = cmd.armed
+                fb.u[:] = cmd.u
         lat, lat_s = self.latency, self.latency_send  # Ring.add, written out (every step)
         c = lat.count
         lat.a[c % lat.n] = t_send - t_rx_ns
@@ -512,7 +534,10 @@ class Daemon:
     def _on_hil(self, limit: int = 0) -> int:
         """Handle what the HIL socket has (at most ``limit`` datagrams, 0 = all); the number of
         messages."""
-        msgs = self.link.recv1() if limit == 1 else self.link.recv(limit)
+        return self._dispatch(self.link.recv1() if limit == 1 else self.link.recv(limit))
+
+    def _dispatch(self, msgs) -> int:
+        """Handle received HIL messages ((t_rx, message) pairs); their number."""
         for t_rx, m in msgs:
             if m.__class__ is _FastSensor:  # the step's sample, from the codec's fast path
                 try:
@@ -698,21 +723,67 @@ class Daemon:
         without a poll; a poll over every socket (ground stations, the signal wake-up) runs at
         least every SWEEP_S of wall time, and it is where the loop blocks when the HIL socket is
         empty. Housekeeping runs when due (at least every HOUSEKEEPING_S) or on link news (TCP
-        connect / drop)."""
+        connect / drop).
+
+        On UDP the common case is written out here (docs/SITL.md, "Performance"): one
+        ``recvfrom``, the address check, :func:`fc.links.hil.sensor_payload` (no message object)
+        and, for the next sample of the same simulation, the sample filled in place and the step.
+        Every other datagram (ground truth, GPS, a repeated or late sample, the first one, one
+        after a silence) goes to the general path (``link.take`` -> :meth:`_dispatch`), which
+        does what it always did."""
         stop, link = self.stop, self.link
         mono = _monotonic
+        pc = _perf_ns
         on_hil = self._on_hil
+        dispatch = self._dispatch
+        payload = _sensor_payload
+        wg = _whole_groups_get
+        sample = self._sample
         due = 0.0  # housekeeping
         sweep = 0.0  # next poll over every socket while the HIL socket keeps us busy
         poll = None
         link_fd = -1
+        recvfrom = None  # the UDP socket's, when the written-out path applies
+        peer = None
+        spin_ns = max(0, int(self.cfg.spin_us)) * 1000
         while not stop.set:
             now = mono()
             if now >= due or link.events:
                 due = min(self._housekeeping(now), now + HOUSEKEEPING_S)
                 poll, link_fd = self._poller.poll, self._link_fd  # housekeeping may rebuild them
-            if now < sweep and link_fd >= 0 and on_hil(1):
-                continue  # a datagram from the simulator was there and is handled
+                recvfrom, peer = self._fast_recv()
+            if now < sweep and link_fd >= 0:
+                if recvfrom is None:
+                    if on_hil(1):
+                        continue  # a datagram from the simulator was there and is handled
+                else:
+                    try:
+                        data, addr = recvfrom(65535, _DONTWAIT)
+                    except OSError:  # nothing waiting (or an ICMP error): poll
+                        data = None
+                        if spin_ns:
+                            data, addr = self._spin(recvfrom, spin_ns)
+                    if data is not None:
+                        t_rx = pc()
+                        f = payload(data) if addr == peer else None
+                        if f is None or not f[0] > self.last_t >= 0 or self._hb_after_silence or self._sim_lost:
+                            if dispatch(link.take(data, addr, t_rx)):
+                                continue
+                            f = None  # (a bad or foreign datagram: on to the poll, as recv1's empty answer)
+                        if f is not None:
+                            try:  # the next sample: _on_sensor and msg_to_sensor, written out
+                                (sample.time_us, sample.ax, sample.ay, sample.az, sample.gx, sample.gy,
+                                 sample.gz, sample.mx, sample.my, sample.mz, sample.abs_pressure_hpa, _,
+                                 sample.pressure_alt_m, sample.temperature_c, fu, _) = f
+                                sample.fields_updated = wg(fu) or _whole_groups(fu)
+                                self._step(sample, t_rx)
+                            except Exception as exc:
+                                self._fault(f"HIL message {_SENSOR}", exc)
+                            finally:  # the receive's counters (Codec.feed's, recv1's), after the reply
+                                link.codec.fast_rx += 1
+                                link.rx_packets += 1
+                                self._last_sensor_wall = link.last_rx_wall = mono()
+                            continue
             wait = due - now
             if wait > IDLE_PUMP_S and self.gcs.services.active:
                 wait = IDLE_PUMP_S  # a file transfer runs: come back to it while no sample comes
@@ -724,9 +795,36 @@ class Daemon:
             self._services_idle()
             if ev:
                 if len(ev) == 1 and ev[0][0] == link_fd:
-                    on_hil(1)
+                    if recvfrom is None:
+                        on_hil(1)
+                    # (UDP: the written-out path above reads it, at once)
                 else:
                     self._ready([fd for fd, _ in ev], 1)
+
+    def _spin(self, recvfrom, spin_ns: int):
+        """--spin-us: read the HIL socket again and again for up to ``spin_ns`` of wall time
+        (a datagram from the simulator on another CPU then costs no wake-up); (data, addr), or
+        (None, None) when nothing came (the loop then blocks in poll as without)."""
+        pc = _perf_ns
+        end = pc() + spin_ns
+        while True:
+            try:
+                got = recvfrom(65535, _DONTWAIT)
+            except OSError:
+                if pc() < end:
+                    continue
+                self.spin_misses += 1
+                return None, None
+            self.spin_hits += 1
+            return got
+
+    def _fast_recv(self):
+        """(the HIL socket's ``recvfrom``, the simulator's address) when the lockstep loop may read
+        the UDP socket itself (fc.links.hil.FcUdpLink, whose peer is fixed), else (None, None)."""
+        link = self.link
+        if link.__class__ is hil.FcUdpLink and link.sock is not None and link.peer is not None:
+            return link.sock.recvfrom, link.peer
+        return None, None
 
     def _loop_realtime(self) -> None:
         stop = self.stop
@@ -868,6 +966,8 @@ class Daemon:
             "estimator_resets_at_rest": self.stack.estimator_resets,
             "failures_injected": self.stack.failures.injected,
         }
+        if self.cfg.spin_us > 0:
+            d["spin"] = {"us": self.cfg.spin_us, "hits": self.spin_hits, "misses": self.spin_misses}
         if self.series or self.cfg.sample_every_s > 0:
             d["series"] = list(self.series)
         g = self.gcs
