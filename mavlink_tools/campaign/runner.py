@@ -111,6 +111,12 @@ def _dur(s: float) -> str:
     return f"{s // 3600}h{s // 60 % 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
 
 
+# the embedded cluster's worker settings (an external cluster keeps its own: docs/CAMPAIGNS.md)
+# (the workers' other timers, the 20 ms event-loop watchdog and the 0.5 s system monitor, were
+# measured to cost a flight nothing beyond the noise: python -m bench.dask_timers)
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
 def _warm() -> int:
     """Run on every worker first: a 0.1 s flight imports and primes the whole flight code (a worker
     that cannot import this project is reported at once, before any flight is submitted)."""
@@ -154,7 +160,7 @@ class Cluster:
                 os.environ["PYTHONPATH"] = root + (os.pathsep + pp if pp else "")
             # no statistical profiler in the workers: sampling the task's Python stack every 10 ms
             # costs pure-Python flights several per cent (the nannies pass this config on)
-            with dask.config.set({"distributed.worker.profile.enabled": False}):
+            with dask.config.set(WORKER_CONFIG):
                 self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                             silence_logs=logging.ERROR, memory_limit=0)
