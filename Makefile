@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench
 
 robust: $(STAMP)
+	$(BIN)/python -m pytest -q -m robust
 	$(BIN)/python -m bench.robust
 
 figures: $(STAMP)

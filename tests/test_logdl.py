@@ -225,6 +225,7 @@ def test_mavsdk_lists_and_downloads_a_flight_log_byte_for_byte(tmp_path):
     assert not ap.errors
 
 
+@pytest.mark.robust  # 25 s of lossy download: `make robust` (the lossless download above is in `make test`)
 def test_mavsdk_downloads_the_current_flight_and_survives_loss(tmp_path):
     log_dir = tmp_path / "logs"
     lg, path = write_ulog(log_dir, 3000, stop=False, seed=3)
