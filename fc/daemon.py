@@ -243,8 +243,7 @@ class Daemon:
         self._poller = None
         self._poll_fds: tuple = ()
         self._link_fd = -1
-        self.spin_hits = 0  # --spin-us: samples that came while spinning
-        self.spin_misses = 0  # ... spins that ran out (then the loop blocks in poll as without)
+        self.spin = hil.SpinWait(cfg.spin_us)  # --spin-us: samples caught by the spin / spins that ran out
 
     # -- issue 12: the link's file services, parameter storage and reboot -----------------------
     def _gcs_host(self):
@@ -762,7 +761,7 @@ class Daemon:
                     except OSError:  # nothing waiting (or an ICMP error): poll
                         data = None
                         if spin_ns:
-                            data, addr = self._spin(recvfrom, spin_ns)
+                            data, addr = self.spin.recv(recvfrom)
                     if data is not None:
                         t_rx = pc()
                         f = payload(data) if addr == peer else None
@@ -800,23 +799,6 @@ class Daemon:
                     # (UDP: the written-out path above reads it, at once)
                 else:
                     self._ready([fd for fd, _ in ev], 1)
-
-    def _spin(self, recvfrom, spin_ns: int):
-        """--spin-us: read the HIL socket again and again for up to ``spin_ns`` of wall time
-        (a datagram from the simulator on another CPU then costs no wake-up); (data, addr), or
-        (None, None) when nothing came (the loop then blocks in poll as without)."""
-        pc = _perf_ns
-        end = pc() + spin_ns
-        while True:
-            try:
-                got = recvfrom(65535, _DONTWAIT)
-            except OSError:
-                if pc() < end:
-                    continue
-                self.spin_misses += 1
-                return None, None
-            self.spin_hits += 1
-            return got
 
     def _fast_recv(self):
         """(the HIL socket's ``recvfrom``, the simulator's address) when the lockstep loop may read
@@ -967,7 +949,7 @@ class Daemon:
             "failures_injected": self.stack.failures.injected,
         }
         if self.cfg.spin_us > 0:
-            d["spin"] = {"us": self.cfg.spin_us, "hits": self.spin_hits, "misses": self.spin_misses}
+            d["spin"] = self.spin.stats()
         if self.series or self.cfg.sample_every_s > 0:
             d["series"] = list(self.series)
         g = self.gcs

@@ -79,15 +79,19 @@ _GYRO, _ACCEL, _MAG, _BARO = (ML.FAILURE_UNIT_SENSOR_GYRO, ML.FAILURE_UNIT_SENSO
                               ML.FAILURE_UNIT_SENSOR_BARO)
 
 
-def _group(s: SensorSample, u: int) -> tuple[float, float, float]:
+# each HIL_SENSOR group: its failure unit, its fields_updated bits, its three SensorSample fields
+_GROUPS = (
+    (_GYRO, FIELDS_GYRO, ("gx", "gy", "gz")),
+    (_ACCEL, FIELDS_ACCEL, ("ax", "ay", "az")),
+    (_MAG, FIELDS_MAG, ("mx", "my", "mz")),
+    (_BARO, FIELDS_BARO, ("abs_pressure_hpa", "pressure_alt_m", "temperature_c")),
+)
+_NAMES = {u: names for u, _, names in _GROUPS}
+
+
+def _group(s: SensorSample, u: int) -> tuple[float, ...]:
     """The three values of one HIL_SENSOR group (unit ``u``)."""
-    if u == _GYRO:
-        return s.gx, s.gy, s.gz
-    if u == _ACCEL:
-        return s.ax, s.ay, s.az
-    if u == _MAG:
-        return s.mx, s.my, s.mz
-    return s.abs_pressure_hpa, s.pressure_alt_m, s.temperature_c
+    return tuple(getattr(s, n) for n in _NAMES[u])
 
 
 def _copy_fix(dst: GpsSample, src: GpsSample) -> None:
@@ -204,50 +208,22 @@ class FailureInjector:
         o.time_us = s.time_us
         f = s.fields_updated or _FIELDS_ALL  # (0: a simulator that sends everything)
         mode, held = self.mode, self._held
-        m, h = mode[_GYRO], held[_GYRO]
-        if m == OK:
-            o.gx, o.gy, o.gz = s.gx, s.gy, s.gz
-            if f & FIELDS_GYRO == FIELDS_GYRO:
-                h[0], h[1], h[2] = s.gx, s.gy, s.gz
-        elif m == OFF:
-            f &= ~FIELDS_GYRO
-            o.gx = o.gy = o.gz = _NAN
-        else:  # STUCK: the last values, reported as updated
-            f |= FIELDS_GYRO
-            o.gx, o.gy, o.gz = h
-        m, h = mode[_ACCEL], held[_ACCEL]
-        if m == OK:
-            o.ax, o.ay, o.az = s.ax, s.ay, s.az
-            if f & FIELDS_ACCEL == FIELDS_ACCEL:
-                h[0], h[1], h[2] = s.ax, s.ay, s.az
-        elif m == OFF:
-            f &= ~FIELDS_ACCEL
-            o.ax = o.ay = o.az = _NAN
-        else:
-            f |= FIELDS_ACCEL
-            o.ax, o.ay, o.az = h
-        m, h = mode[_MAG], held[_MAG]
-        if m == OK:
-            o.mx, o.my, o.mz = s.mx, s.my, s.mz
-            if f & FIELDS_MAG == FIELDS_MAG:
-                h[0], h[1], h[2] = s.mx, s.my, s.mz
-        elif m == OFF:
-            f &= ~FIELDS_MAG
-            o.mx = o.my = o.mz = _NAN
-        else:
-            f |= FIELDS_MAG
-            o.mx, o.my, o.mz = h
-        m, h = mode[_BARO], held[_BARO]
-        if m == OK:
-            o.abs_pressure_hpa, o.pressure_alt_m, o.temperature_c = s.abs_pressure_hpa, s.pressure_alt_m, s.temperature_c
-            if f & FIELDS_BARO == FIELDS_BARO:
-                h[0], h[1], h[2] = s.abs_pressure_hpa, s.pressure_alt_m, s.temperature_c
-        elif m == OFF:
-            f &= ~FIELDS_BARO
-            o.abs_pressure_hpa = o.pressure_alt_m = o.temperature_c = _NAN
-        else:
-            f |= FIELDS_BARO
-            o.abs_pressure_hpa, o.pressure_alt_m, o.temperature_c = h
+        for u, bits, names in _GROUPS:  # (this path runs only while a failure is in force)
+            m = mode[u]
+            if m == OK:
+                vals = [getattr(s, n) for n in names]
+                for n, v in zip(names, vals):
+                    setattr(o, n, v)
+                if f & bits == bits:
+                    held[u][:] = vals
+            elif m == OFF:
+                f &= ~bits
+                for n in names:
+                    setattr(o, n, _NAN)
+            else:  # STUCK: the last values, reported as updated
+                f |= bits
+                for n, v in zip(names, held[u]):
+                    setattr(o, n, v)
         o.fields_updated = f
         return o
 

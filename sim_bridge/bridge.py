@@ -130,8 +130,7 @@ class Bridge:
         self.gps_sent = 0
         self.truth_sent = 0
         self.behind = 0  # realtime / paced: times the wall clock ran ahead and we resynchronised
-        self.spin_hits = 0  # --spin-us: replies that came while spinning
-        self.spin_misses = 0  # ... spins that ran out (then the blocking wait as without)
+        self.spin = hil.SpinWait(cfg.spin_us)  # --spin-us: replies caught by the spin / spins that ran out
         self._t_start = 0.0
         self._status_t = 0.0
         self._status_sim_us = 0
@@ -183,7 +182,7 @@ class Bridge:
              "stalls_over_2x_resend": self.stalls_over,
              "gps_sent": self.gps_sent, "truth_sent": self.truth_sent, "behind": self.behind}
         if self.cfg.spin_us > 0:
-            d["spin"] = {"us": self.cfg.spin_us, "hits": self.spin_hits, "misses": self.spin_misses}
+            d["spin"] = self.spin.stats()
         if isinstance(link, hil.FaultyLink):  # sim-bridge --link-loss / --link-dup
             d["link_faults"] = link.stats()
         return d
@@ -514,7 +513,7 @@ class Bridge:
                 start = mono()
                 data = None
                 if spin_ns:
-                    data, addr = self._spin(link.sock.recvfrom, spin_ns)
+                    data, addr = self.spin.recv(link.sock.recvfrom)
                 if data is None:
                     try:
                         data, addr = link.sock.recvfrom(65535)
@@ -556,23 +555,6 @@ class Bridge:
                     self._status()
                 if now >= self._next_hb:
                     self._heartbeat(now)
-
-    def _spin(self, recvfrom, spin_ns: int):
-        """--spin-us: read the HIL socket without blocking, again and again, for up to ``spin_ns``
-        of wall time (a reply from an fc on another CPU then costs no wake-up); (data, addr), or
-        (None, None) when nothing came (then the blocking wait as without)."""
-        pc = _perf_ns
-        end = pc() + spin_ns
-        while True:
-            try:
-                got = recvfrom(65535, _DONTWAIT)
-            except OSError:
-                if pc() < end:
-                    continue
-                self.spin_misses += 1
-                return None, None
-            self.spin_hits += 1
-            return got
 
     def _run_realtime(self) -> None:
         world, link = self.world, self.link

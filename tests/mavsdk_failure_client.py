@@ -22,16 +22,7 @@ import sys
 import time
 import traceback
 
-
-async def _first(agen, pred, timeout: float, what: str):
-    async def run():
-        async for v in agen:
-            if pred(v):
-                return v
-    try:
-        return await asyncio.wait_for(run(), timeout)
-    except TimeoutError:
-        raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}") from None
+from mavlink_tools.mavsdk_check import first_value as _first  # StepFailed after its timeout
 
 
 async def main(port: int, job: str) -> dict:

@@ -18,6 +18,7 @@ like PX4's simulator module, one job per file::
                     SimTcpServer), open_fc_link / open_sim_link
     faults.py       FaultyLink: seeded datagram loss and duplication (sim-bridge --link-loss / --link-dup)
     stopflag.py     StopFlag: SIGINT / SIGTERM -> a flag and a select() wake-up
+    spin.py         SpinWait: --spin-us, the busy-wait for the peer's datagram on both sides
 
 Geometry (the geodetic projection of ground truth, quaternion -> Euler) comes from
 :mod:`fc.geometry`. Everything public is re-exported here: ``from fc.links import hil; hil.Codec``.
@@ -97,6 +98,7 @@ from .fastpath import (
 )
 from .fastpath import _crc_binascii as _crc_binascii
 from .faults import FaultyLink
+from .spin import SpinWait
 from .stopflag import StopFlag
 from .transports import (
     RCVBUF,
@@ -129,7 +131,7 @@ __all__ = [
     "sensor_payload", "actuator_payload", "payload_to_cmd",
     # endpoints, transports, signals
     "Endpoint", "LinkError", "parse_endpoint", "HilLink", "FcUdpLink", "SimUdpServer", "FcTcpLink",
-    "SimTcpServer", "open_fc_link", "open_sim_link", "StopFlag", "FaultyLink",
+    "SimTcpServer", "open_fc_link", "open_sim_link", "StopFlag", "SpinWait", "FaultyLink",
     # pymavlink's dialect module (hosts read ids and enums from it)
     "mavlink",
 ]
