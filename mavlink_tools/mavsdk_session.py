@@ -30,20 +30,8 @@ import math
 import sys
 import time
 
-
-class StepFailed(Exception):
-    pass
-
-
-async def _first(agen, pred, timeout: float, what: str):
-    async def run():
-        async for v in agen:
-            if pred(v):
-                return v
-    try:
-        return await asyncio.wait_for(run(), timeout)
-    except TimeoutError:
-        raise StepFailed(f"timed out after {timeout:g} s waiting for {what}") from None
+from mavlink_tools.mavsdk_check import StepFailed
+from mavlink_tools.mavsdk_check import first_value as _first  # StepFailed after its timeout
 
 
 async def main_async(a) -> int:

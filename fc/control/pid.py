@@ -264,9 +264,6 @@ class PidController(Tunable):
         roll = est.roll
         pitch = est.pitch
         yaw = est.yaw
-        p = est.p
-        q = est.q
-        r = est.r
         dt = self._begin_step(est, ref, dt)
         if dt < 0.0:
             return self.wrench
@@ -381,53 +378,15 @@ class PidController(Tunable):
         rs = self.ka_y * e + ref.yaw_rate
         rs = m if rs > m else (-m if rs < -m else rs)
         # ---- rate PID (PX4 normalised torque), D on the measured rate
-        ald = self._al_d
-        dp = self._dp + ald * ((p - self._p0) * idt - self._dp)
-        dq = self._dq + ald * ((q - self._q0) * idt - self._dq)
-        dr = self._dr + ald * ((r - self._r0) * idt - self._dr)
-        self._dp = dp if (dp > TINY or dp < -TINY) else 0.0
-        self._dq = dq if (dq > TINY or dq < -TINY) else 0.0
-        self._dr = dr if (dr > TINY or dr < -TINY) else 0.0
-        self._p0 = p
-        self._q0 = q
-        self._r0 = r
-        ep = ps - p
-        eq = qs - q
-        er = rs - r
-        tn_r = self.rp_r * ep + self.ir - self.rd_r * self._dp
-        tn_p = self.rp_p * eq + self.ip - self.rd_p * self._dq
-        tn_y = self.rp_y * er + self.iyaw - self.rd_y * self._dr
-        if not self.feedback.rp_cut:
-            f = ep / I_FACTOR_RATE
-            f = 1.0 - f * f
-            if f > 0.0:
-                v = self.ir + f * self.ri_r * ep * dt
-                m = self.ilim_r
-                self.ir = m if v > m else (-m if v < -m else v)
-            f = eq / I_FACTOR_RATE
-            f = 1.0 - f * f
-            if f > 0.0:
-                v = self.ip + f * self.ri_p * eq * dt
-                m = self.ilim_p
-                self.ip = m if v > m else (-m if v < -m else v)
-        if not self.feedback.yaw_cut:
-            f = er / I_FACTOR_RATE
-            f = 1.0 - f * f
-            if f > 0.0:
-                v = self.iyaw + f * self.ri_y * er * dt
-                m = self.ilim_y
-                self.iyaw = m if v > m else (-m if v < -m else v)
+        self._rate_loop(est, ps, qs, rs, dt)
         w = self.wrench
         w.thrust = u1
-        w.tx = tn_r * self.scale_r
-        w.ty = tn_p * self.scale_p
-        w.tz = tn_y * self.scale_y
         self.u1 = u1
         self.e_z = ref.z - z  # altitude error in the paper's z-up sense: (-z) - (-z_ref)
         return w
 
     # -- attitude ownership (offboard attitude / rate targets, ALTCTL) --------------------------
-    # update() inlines all of this for speed; these paths run only while a user owns the attitude
+    # update() inlines the attitude part for speed; these paths run only while a user owns the attitude
     def _pre(self, est, dt: float) -> None:
         if dt != self._dt:
             self._dt = dt
@@ -492,7 +451,7 @@ class PidController(Tunable):
         return u1
 
     def _rate_loop(self, est, ps: float, qs: float, rs: float, dt: float) -> None:
-        """PX4's rate PID (as in update) on the body-rate set-points (rad/s): fills the wrench torques."""
+        """PX4's rate PID on the body-rate set-points (rad/s), D on the measured rate: fills the wrench torques."""
         p, q, r = est.p, est.q, est.r
         idt = 1.0 / dt
         ald = self._al_d
