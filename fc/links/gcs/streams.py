@@ -143,8 +143,9 @@ class Streams:
         base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if vs.armed:
             base |= ML.MAV_MODE_FLAG_SAFETY_ARMED
-        # PX4 also advertises what kind of mode it is in (HEARTBEAT.hpp, from vehicle_control_mode:
-        # auto / guided / stabilized, and manual input in the stick modes)
+        # PX4 also advertises what kind of mode it is in: auto / guided / stabilized, and manual input
+        # in the stick modes (checked against PX4's get_mavlink_mode_state, mavlink_messages.cpp:
+        # MANUAL_INPUT_ENABLED in ALTCTL and POSCTL)
         base |= ML.MAV_MODE_FLAG_STABILIZE_ENABLED
         main = vs.main_mode
         if main == MAIN_AUTO:
