@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -245,6 +246,11 @@ class Commander:
         self.denials_unsaid = 0
         self._last_z = self._last_vz = 0.0  # of the last finite estimate (the blind landing starts there)
         self._last_att = (0.0, 0.0, 0.0, 0.0, 0.0)
+        # the inertial estimate is not trusted after IMU data was unusable (a blind landing, or
+        # COM_SNS_BAD_T of bad data on the ground): when the data is usable again on a disarmed
+        # vehicle the estimator re-aligns at rest before arming (docs/ROBUSTNESS.md)
+        self._imu_realign = False
+        self.on_realign: Callable[[str], None] | None = None  # the host's re-alignment (FlightStack)
         self._frame: LocalFrame | None = None
         self._vs = VehicleStatus()
         self._fs_n = 0
@@ -361,6 +367,8 @@ class Commander:
         need_pos = self.store.get("COM_ARM_WO_GPS") < 0.5
         if need_pos and not e.pos_valid:
             return False, "no position estimate (GPS)"
+        if self._imu_realign:
+            return False, "IMU data unusable (the estimator re-aligns when it is back)"
         if not e.converged:
             return False, "estimator not converged"
         for s, ok in self.sensor_health().items():
@@ -1172,6 +1180,7 @@ class Commander:
         the mission (back to its first item) and the ground stations' state are kept."""
         if self.armed:
             self._do_disarm(reason)
+        self._imu_realign = False  # (a new estimator)
         self.in_air = False
         self._flew = False
         self.runner.stop()
@@ -1403,6 +1412,7 @@ class Commander:
                 nav.idle(est)
 
         if not self.armed:
+            self._ground_imu(dt)
             nav.idle(est)
             return nav.update(dt, est)
 
@@ -1652,6 +1662,25 @@ class Commander:
     def _set_override(self, thrust_n: float) -> None:
         self.control_mode.blind_thrust_n = thrust_n
 
+    def _ground_imu(self, dt: float) -> None:
+        """Disarmed, IMU data missing or out of range (or just after a blind landing): COM_SNS_BAD_T
+        of it marks the inertial estimate untrusted, as a blind landing does; once the data is usable
+        again the estimator re-aligns at rest (arming waits for it to converge)."""
+        fs = self.fs
+        if fs.imu_step(self.core.sample, dt, False):
+            if not self._imu_realign:
+                self._imu_realign = True
+                self.event(SEV_WARNING, "IMU data unusable: arming blocked until it is back")
+        elif self._imu_realign and fs.imu_bad_s == 0.0:
+            self._imu_realign = False
+            reason = "IMU data usable again"
+            if self.on_realign is not None:
+                self.on_realign(reason)
+            else:
+                self.core.reset_estimator()
+                self.estimator_reset(reason)
+            self.event(SEV_NOTICE, "IMU data usable again: estimator aligning at rest")
+
     def _start_blind(self, name: str) -> None:
         """No usable sensor data in the air: the open-loop landing of fc/failsafe.py."""
         fs = self.fs
@@ -1659,6 +1688,7 @@ class Commander:
         home_z = self.home.z if self.home is not None else 0.0
         fs.blind = BlindLanding(home_z - z, vz, self.store.get("MPC_LAND_SPEED"))
         fs.active = name
+        self._imu_realign = True  # what the estimator integrated meanwhile is not trusted again
         if name == "estimate_nonfinite":
             fs.good = self._last_att  # the last finite estimate's attitude
             fs.dr = None

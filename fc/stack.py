@@ -117,6 +117,7 @@ class FlightStack:
         self.core = FlightCore(self.vehicle, self.store)
         self.commander = Commander(self.store, self.core, mission)
         self.commander.clock = self.clock
+        self.commander.on_realign = self.realign
         self.commander.battery = self.battery.status
         # the parameter listeners this core and commander registered (dropped by restart())
         self._listeners = [cb for cb in self.store.listeners() if id(cb) not in before]
@@ -249,6 +250,14 @@ class FlightStack:
         self.commander.estimator_reset(reason, clock_restart=True)
         if self.failures.active:
             self.failures.clear()
+        self._start_settling()
+
+    def realign(self, reason: str) -> None:
+        """The commander no longer trusts the inertial estimate (IMU data was unusable; disarmed):
+        the estimator starts again and must converge at rest before arming, as after a start."""
+        self.estimator_resets += 1
+        self.core.reset_estimator()
+        self.commander.estimator_reset(reason)
         self._start_settling()
 
     def sensors_lost(self, text: str) -> None:

@@ -63,7 +63,8 @@ async def main(port: int, job: str) -> dict:
         t0 = time.monotonic()
         while not pred():
             if time.monotonic() - t0 > timeout:
-                raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}; texts {texts[-6:]}")
+                raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}; state {state}; "
+                                   f"texts {texts[-12:]}")
             await asyncio.sleep(0.02)
         return time.monotonic() - t0
 
@@ -94,7 +95,10 @@ async def main(port: int, job: str) -> dict:
             return exc.result.name
 
     async def case(name: str, failures: list, expect_text: str) -> dict:
-        await fly()
+        try:
+            await fly()
+        except RuntimeError as exc:
+            raise RuntimeError(f"{name}: before the injection: {exc}") from None
         n0 = len(texts)
         results = [await inject(u, t) for u, t in failures]
         wait = await until(lambda: not state["armed"] and not state["in_air"]

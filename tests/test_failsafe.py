@@ -163,6 +163,34 @@ def test_frozen_imu_samples_blind_landing():
     assert_landed_safely(r, t0)
 
 
+def _nan_accel(s):
+    s.ax = s.ay = s.az = math.nan
+    return s
+
+
+@pytest.mark.parametrize("ground_s", [0.0, 2.0, 5.0])
+def test_after_unusable_imu_data_the_estimator_realigns_before_the_next_flight(ground_s):
+    """What the estimator integrated on unusable IMU data is not trusted again: after the blind
+    landing (and ``ground_s`` more of bad data on the ground) arming is refused until the data is
+    back and the estimator has re-aligned at rest; the next flight then reaches its altitude by
+    ground truth. (Before: arming was accepted at once and the hover sat 0.2-0.4 m off.)"""
+    r = flying(alt=1.5)
+    r.corrupt = _nan_accel
+    assert r.run(15.0, lambda: not r.c.armed)
+    r.run(ground_s)
+    assert r.c.arm(r.c.now_us)[1].endswith("IMU data unusable (the estimator re-aligns when it is back)")
+    n0 = len(r.texts())
+    r.corrupt = None
+    r.run(0.05)
+    assert "IMU data usable again: estimator aligning at rest" in r.texts()[n0:]
+    ok, why = r.c.preflight_check()
+    assert not ok and why in ("attitude estimate not valid", "altitude estimate not valid",
+                              "no position estimate (GPS)", "estimator not converged"), why  # (a new one)
+    r.take_off(1.5, settle_s=5.0)
+    alt = after(r, r.t - 3.0, "alt")
+    assert max(abs(a - 1.5) for a in alt) < 0.1, (min(alt), max(alt))
+
+
 def test_resting_on_the_ground_is_not_frozen():
     """Noise-free samples of a vehicle at rest are bit-identical too: no false alarm there."""
     sc = hover_scenario(BASE)

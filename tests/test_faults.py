@@ -367,6 +367,26 @@ def test_sim_bridge_link_fault_options_are_checked(procs, tmp_path):
 
 
 # -- failure injection through MAVSDK (docs/ROBUSTNESS.md, "Failure injection") ----------------------
+def _truth_summary(csv: Path) -> str:
+    """What the simulator saw (for a failure's message): per 10 s of sim time, the highest truth
+    altitude, m, and the mean motor speed, rad/s."""
+    try:
+        rows = csv.read_text().splitlines()[1:]
+    except OSError as exc:
+        return f"(no truth log: {exc})"
+    spans: dict[int, list[float]] = {}
+    for ln in rows:
+        f = ln.split(",")
+        if len(f) < 18:
+            continue
+        s = spans.setdefault(int(float(f[0]) // 10), [0.0, 0.0, 0])
+        s[0] = max(s[0], -float(f[3]))
+        s[1] += sum(float(w) for w in f[14:18]) / 4
+        s[2] += 1
+    return "truth per 10 s (t0: max alt m, mean w rad/s): " + ", ".join(
+        f"{k * 10}: {v[0]:.2f}, {v[1] / max(v[2], 1):.0f}" for k, v in sorted(spans.items()))
+
+
 def _mavsdk(job: str, procs, tmp_path, fc_args=(), timeout: float = 120.0):
     hil_port, gcs_port = free_port(), free_port()
     ep = f"udp:127.0.0.1:{hil_port}"
@@ -382,7 +402,8 @@ def _mavsdk(job: str, procs, tmp_path, fc_args=(), timeout: float = 120.0):
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     assert lines, r.stderr[-3000:]
     out = json.loads(lines[-1])
-    assert out["ok"], (out, fc.describe())
+    if not out["ok"]:  # the client's error first: a long assertion repr gets cut in the middle
+        pytest.fail(f"{out.get('error')}\n{_truth_summary(csv)}\n{out.get('trace', '')}\n{fc.describe()}")
     return out, csv
 
 

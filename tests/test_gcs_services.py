@@ -174,33 +174,30 @@ def test_a_dropped_peer_and_a_reboot_close_the_transfers(bench):
 
 
 def test_the_transfers_take_at_most_their_share_of_the_wall_clock(tmp_path):
+    """The pacing's accounting on its own clock (wall-time figures belong to python -m bench.services):
+    every packet a transfer sends costs PKT_S of this clock, every tick outside the transfers STEP_S;
+    the transfers then take at most SHARE of it, plus one tick's budget and one call's overrun, and
+    they do take their share (the share, not the file, sets the pace)."""
+    PKT_S, STEP_S = 25e-6, 100e-6
     b = Bench(tmp_path, log_bytes=4 << 20)
     try:
         b.client.mav.log_request_list_send(1, 1, 0, 0xFFFF)
         b.poll()
         b.client.mav.log_request_data_send(1, 1, 0, 0, 0xFFFFFFFF)
         b.poll()
-        sv = b.gcs.services
-        real, spent, longest = sv.pump, [0.0], [0.0]
-
-        def timed():  # the calls that sent (the others are a test of the credit: tick overhead)
-            n = b.gcs.stats["tx_packets"]
-            t = time.perf_counter()
-            real()
-            d = time.perf_counter() - t
-            if b.gcs.stats["tx_packets"] != n:
-                spent[0] += d
-                longest[0] = max(longest[0], d)
-
-        sv.pump = timed
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < 0.5:  # ticks as fast as they come (a lockstep at full speed)
+        sv, stats, outside = b.gcs.services, b.gcs.stats, [0.0]
+        sv.clock = lambda: outside[0] + PKT_S * stats["tx_packets"]
+        sv._last, sv._credit, sv.pump_s = sv.clock(), 0.0, 0.0
+        t0, longest = sv.clock(), 0.0
+        for _ in range(5000):
+            outside[0] += STEP_S
+            before = sv.pump_s
             b.tick()
-        wall = time.perf_counter() - t0
-        assert sv.active  # still downloading: the share, not the file, set the pace
-        # the accounting's bound: the share of the time, plus one tick's budget and one call's overrun
-        assert spent[0] <= S.SHARE * wall + S.TICK_BUDGET_S + longest[0], (spent[0], wall, longest[0])
-        assert spent[0] > 0.0
-        print(f"pump: {spent[0] * 1e3:.1f} ms of {wall * 1e3:.0f} ms (share {S.SHARE:g}), longest call {longest[0] * 1e3:.2f} ms")
+            longest = max(longest, sv.pump_s - before)
+        wall = sv.clock() - t0
+        assert sv.active, "the download ended: the file, not the share, set the pace"
+        assert longest <= S.LOG_BUDGET * PKT_S + 1e-12, longest  # one call: at most its packet budget
+        assert sv.pump_s <= S.SHARE * wall + S.TICK_BUDGET_S + longest, (sv.pump_s, wall, longest)
+        assert sv.pump_s >= 0.9 * S.SHARE * wall - S.TICK_BUDGET_S, (sv.pump_s, wall)  # ... and used it
     finally:
         b.close()

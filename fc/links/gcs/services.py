@@ -103,8 +103,9 @@ class Services:
         self.s = server
         self.vfs = server.host.vfs if server.host.vfs is not None else VirtualFS()
         self.active: dict[int, tuple] = {}  # id(peer) -> (link, peer) with a transfer running
+        self.clock: Callable[[], float] = time.perf_counter  # wall clock, s (a test's may be its own)
         self._credit = TICK_BUDGET_S  # wall seconds the transfers may still take (SHARE refills it)
-        self._last = time.perf_counter()
+        self._last = self.clock()
         self.pump_s = 0.0  # wall time spent sending transfers from pump() (stats)
 
     def on_heartbeat(self, link, peer, msg) -> None:
@@ -204,7 +205,7 @@ class Services:
 
     def pump(self) -> None:
         """Continue the running transfers (bursts, log streams, listings), within the budgets."""
-        pc = time.perf_counter
+        pc = self.clock
         t0 = pc()
         credit = min(self._credit + (t0 - self._last) * SHARE, TICK_BUDGET_S)
         self._last = t0
