@@ -265,5 +265,5 @@ def test_step_cost_reported():
     for _ in range(n):
         pl.step(DT, cmd)
     us = (time.perf_counter() - t0) / n * 1e6
-    print(f"Plant.step: {us:.2f} us")
-    assert us < 100.0  # generous: catches accidental numpy in the hot path, not machine speed
+    print(f"Plant.step: {us:.2f} us")  # (reported: timing figures are the benchmarks')
+    assert all(type(getattr(pl, k)) is float for k in ("x", "y", "z", "vx", "vy", "vz"))  # no numpy in the hot path

@@ -729,7 +729,7 @@ def test_update_reuses_its_output_and_does_not_leak():
 
 
 def test_per_step_cost_smoke():
-    """Budget: <= 8 us per update on the dev machine (~4.5 us measured); here only a loose bound."""
+    """Reports the cost per update (~4.5 us on the dev machine; the figure is the benchmarks')."""
     est, _ = make()
     samples = [(s, g, w) for _, s, g, w, _ in Truth(T=6.0, noise=True).run()]
     for s, _g, w in samples[:2000]:
@@ -741,7 +741,9 @@ def test_per_step_cost_smoke():
         for s, _g, w in samples[2000:]:
             up(s, DT, w, 0.486)
         best = min(best, (time.perf_counter() - t0) / (len(samples) - 2000))
-    assert best < 50e-6
+    print(f"Estimator.update: {best * 1e6:.1f} us")  # (reported: timing figures are the benchmarks')
+    e = up(samples[-1][0], DT, samples[-1][2], 0.486)
+    assert all(type(getattr(e, k)) is float for k in ("z", "vz", "roll", "x"))  # no numpy in the hot path
 
 
 def test_altitude_observer_recovers_from_a_lost_velocity():
