@@ -292,3 +292,18 @@ def test_bench_param_option_is_checked():
     out = subprocess.run([sys.executable, "-m", "bench", "--param", "ASMC_GAMMA=9"], capture_output=True,
                          text=True, cwd=ROOT, timeout=60)
     assert out.returncode == 2 and "ASMC_GAMMA" in out.stderr and "outside" in out.stderr  # before any flight
+
+
+@pytest.mark.parametrize("flight", [72, 94, 499])
+def test_the_paper_robustness_flights_the_asmc_crashed_fly(flight):
+    """The three ASMC crashes of campaigns/paper_robustness.toml (docs/CAMPAIGNS.md), replayed bit
+    for bit, judged on ground truth: 72 and 499 (true mass 40-65 % above the guess) came from the
+    identifier's diagonal prior at lift-off (F_hat and then m_hat ran to their bounds), 94 from a
+    still refinement that accel noise of 0.29 m/s^2 ended after 0.3 s (an accel bias the altitude
+    observer could not absorb). Now each flies, takes off within 5 % and learns the mass within 3 %."""
+    from mavlink_tools.campaign.api import flight_spec_of
+
+    spec = load_spec(str(ROOT / "campaigns" / "paper_robustness.toml"))
+    row = fly(flight_spec_of(spec, flight, "asmc"))
+    assert row["success"], (row["failure"], row["failsafe_names"])
+    assert abs(row["takeoff_overshoot_pct"]) < 5.0 and row["mass_err_pct"] < 3.0, row

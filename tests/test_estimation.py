@@ -778,3 +778,32 @@ def test_accel_bias_refined_while_still():
         errs.append(est.accel_bias_z - (-0.05))  # truth: +0.05 m/s^2 FRD z = -0.05 up
     rms = math.sqrt(sum(e * e for e in errs) / len(errs))
     assert rms < 2.5e-3, errs
+
+
+def test_refinement_at_high_accel_noise_is_not_ended_by_the_noise():
+    """At 0.3 m/s^2 of accel noise (the top of campaigns/paper_robustness.toml) the motion test of
+    the still refinement scales with the noise measured at alignment: noise alone never ends it
+    (the fixed 0.15 m/s^2 was 3.6 sigma of the filtered noise and ended it within a second in most
+    seeds, leaving the 0.2 s alignment's bias, up to 0.05 m/s^2: one campaign flight crashed on
+    that), so 3 s of still samples set the bias to a few mm/s^2; a real take-off still ends it."""
+    errs, ended = [], []
+    for seed in range(1, 9):
+        est, _ = make()
+        for _t, s, _gps, w, _ in Truth(T=3.0, seed=seed, acc_n=0.3, profile=_still(), t_ground=1e9).run():
+            est.update(s, DT, w, 0.486)
+        ended.append(not est._refining)
+        errs.append(est.accel_bias_z - (-0.05))
+    assert not any(ended), ended
+    rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+    assert rms < 0.012, errs  # 0.3 / sqrt(1400 samples) = 8 mm/s^2 (one axis)
+
+    est, _ = make()  # a take-off at 1 m/s^2 after 2 s on the ground ends the refinement at once
+    t_end = None
+    for t, s, _gps, w, _ in Truth(T=3.0, seed=3, acc_n=0.3, t_ground=2.0,
+                                  profile=lambda t: ((0, 0, 0), (0, 0, 0), (0, 0, 0),
+                                                     (0.5 * max(t - 2.0, 0.0) ** 2, max(t - 2.0, 0.0),
+                                                      1.0 if t >= 2.0 else 0.0))).run():
+        est.update(s, DT, w, 0.486)
+        if t_end is None and not est._refining and t > 0.5:
+            t_end = t
+    assert t_end is not None and 2.0 <= t_end < 2.1, t_end

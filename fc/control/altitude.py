@@ -185,17 +185,13 @@ class AltitudeAsmc(Tunable):
 
     def _id_reset_state(self) -> None:
         """The identifier's covariance back to its prior (after a reset of the estimates)."""
-        self._p11 = self.id_pm
-        self._p12 = 0.0
-        self._p13 = 0.0
-        self._p22 = self.id_pf
-        self._p23 = 0.0
-        self._p33 = ID_P_D
-        self._b2 = 0.0  # -k_d / m, 1/s
-        self.kd_hat = 0.0  # identified linear vertical drag, N/(m/s)
         self._t_act = self.m_hat * G  # the thrust acting (U1 through the motor lag), N
         self._n_act = math.sqrt(self._t_act / self.thrust_max)  # normalised rotor speed acting
         self._t0 = self._t_act  # the identifier's centring thrust (a slow low-pass of T), N
+        self._id_prior(self._t0)
+        self._p33 = ID_P_D
+        self._b2 = 0.0  # -k_d / m, 1/s
+        self.kd_hat = 0.0  # identified linear vertical drag, N/(m/s)
         self._n_rej = 0
         self._pinned = False  # the mass estimate sits on a projection bound
         self._acc_x = self._acc_y = self._acc_v = self._acc_t = 0.0  # sums over the ID period
@@ -204,6 +200,27 @@ class AltitudeAsmc(Tunable):
         self.in_air = False
         self.id_resets = 0
         self.id_eps = 0.0
+
+    def _id_prior(self, t0: float) -> None:
+        """The identifier's covariance of (1/m, c, -k_d/m) at its prior, centred on ``t0`` (N): the
+        mass and the force independent and unknown (variances ASMC_ID_P_M of 1/m, ASMC_ID_P_F of
+        F/m), so the intercept ``c = (T0 + F)/m`` is correlated with 1/m (cov T0 P_M). A
+        diagonal prior (what the identifier had) said "an offset at the centring thrust is a
+        force": at a lift-off 40 % heavier than the guess, F_hat ran to its bound and 1/m with it
+        (3 crashes in 1000 flights of campaigns/paper_robustness.toml)."""
+        pm = self.id_pm
+        self._p11 = pm
+        self._p12 = t0 * pm
+        self._p13 = 0.0
+        self._p22 = t0 * t0 * pm + self.id_pf
+        self._p23 = 0.0
+
+    def _id_start(self, thrust_v: float) -> None:
+        """The identifier's first sample in the air (``thrust_v``, N, the vertical thrust acting):
+        centred on it, at its prior (m_hat and F_hat as they are: the spool-up's mass, no force)."""
+        self._t0 = thrust_v
+        self._id_prior(thrust_v)
+        self._n_rej = 0
 
     def _project(self, m: float) -> float:
         lo, hi = self.m_min, self.m_max
@@ -283,8 +300,9 @@ class AltitudeAsmc(Tunable):
             ta = self._t_act = self.thrust_max * n * n
             if not self.adapt_enabled:
                 self.in_air = False
-            elif z > ID_IN_AIR_M:
+            elif z > ID_IN_AIR_M and not self.in_air:
                 self.in_air = True
+                self._id_start(ta * cc)
             if free and self.in_air and a_up != self._a_last:  # (a held sample says nothing new)
                 # the identifier runs on ID_PERIOD_S means: the model is linear in its regressor,
                 # so it holds exactly for the means, and the filter costs a fifth at 500 Hz
@@ -385,8 +403,9 @@ class AltitudeAsmc(Tunable):
             ta = self._t_act = tm * n * n
             if not self.adapt_enabled:
                 self.in_air = False
-            elif z > ID_IN_AIR_M:
+            elif z > ID_IN_AIR_M and not self.in_air:
                 self.in_air = True
+                self._id_start(ta * cc)
             if free and self.in_air and a_up != self._a_last:
                 self._acc_x += ta * cc
                 self._acc_y += a_up
@@ -430,7 +449,9 @@ class AltitudeAsmc(Tunable):
         and 1/m moves only when the thrust varies; the linear drag is identified too because slow
         thrust variations come with vertical speed. Covariance reset to its prior when ID_REJECTS
         samples in a row fail the innovation gate (a jump of mass or force: the estimate then
-        re-fits on the new data alone); between jumps the parameters are random walks
+        re-fits on the new data alone). At its first sample in the air the identifier is centred
+        on the thrust of then, at a prior with mass and force independent (:meth:`_id_prior`);
+        between jumps the parameters are random walks
         (ASMC_ID_Q_M, ASMC_ID_Q_F, ID_Q_D), the covariance capped at its prior. Then, optionally,
         the composite tracking term ``-ASMC_ID_TRACK P J^T (w, -1, 0) S`` (eq. 20's gradient)."""
         m_hat = self.m_hat
@@ -473,6 +494,10 @@ class AltitudeAsmc(Tunable):
                 c += b1 * x
                 t0 = thrust_v
                 x = 0.0
+                # (uncorrelated, unlike the lift-off's prior: a jump in flight is taken as a force
+                # first, and the mass learnt from the thrust variations that follow; with the
+                # correlated prior the 2 N push of the disturbance scenario was learnt as more
+                # than 5 % of mass: test_target_disturbance_force_is_not_learnt_as_mass failed)
                 p11 = self.id_pm; p12 = 0.0; p13 = 0.0; p22 = self.id_pf; p23 = 0.0  # noqa: E702
                 self._pinned = False
                 q1 = 0.0
@@ -499,9 +524,10 @@ class AltitudeAsmc(Tunable):
             if p11 > self.id_pm:  # caps at the prior (no blow-up without excitation)
                 f = math.sqrt(self.id_pm / p11)
                 p11 = self.id_pm; p12 *= f; p13 *= f  # noqa: E702
-            if p22 > self.id_pf:
-                f = math.sqrt(self.id_pf / p22)
-                p22 = self.id_pf; p12 *= f; p23 *= f  # noqa: E702
+            cap = t0 * t0 * self.id_pm + self.id_pf  # (the prior's: _id_prior)
+            if p22 > cap:
+                f = math.sqrt(cap / p22)
+                p22 = cap; p12 *= f; p23 *= f  # noqa: E702
             if p33 > ID_P_D:
                 f = math.sqrt(ID_P_D / p33)
                 p33 = ID_P_D; p13 *= f; p23 *= f  # noqa: E702

@@ -109,8 +109,10 @@ GPS_RESET_S = 5.0  # rejected this long -> reset the horizontal filter to GPS
 CONV_TIME_S = 0.3  # converged this long after alignment (still alignment) ...
 CONV_TIME_MOVING_S = 10.0  # ... or after this long when the bias could not be initialised
 STILL_TAU_S = 0.05  # low-pass of the vertical acceleration for the still test
-STILL_ACC = 0.15  # m/s^2: filtered |a_up| above this = moving (5 sigma of 0.2 m/s^2 noise)
-STILL_RATE2 = 0.03 ** 2  # (rad/s)^2: filtered |rate - bias| above this = moving (6 sigma at 0.02 rad/s)
+STILL_ACC = 0.15  # m/s^2: filtered |a_up| above this = moving (5 sigma of 0.2 m/s^2 noise) ...
+STILL_RATE2 = 0.03 ** 2  # (rad/s)^2: filtered |rate - bias| above this = moving (6 sigma at 0.02 rad/s) ...
+STILL_SIGMAS = 6.0  # ... or above this many standard deviations of the filtered noise measured at alignment
+STILL_ACC_MAX = 1.0  # m/s^2: (the noise-scaled threshold's cap)
 STILL_CHUNK_S = 0.1  # s: still samples are committed in chunks, one chunk late
 BARO_ZERO_MAX_S = 5.0  # the baro zero is refined at most this long after alignment
 ZBIAS_MAX = 1.0  # m/s^2, clamp of the learnt vertical accel bias
@@ -271,8 +273,11 @@ class Estimator:
         # alignment accumulators
         self._n_acc = self._n_gyro = self._n_mag = self._n_baro = 0
         self._sa = [0.0, 0.0, 0.0]
+        self._sa2 = [0.0, 0.0, 0.0]
         self._sg = [0.0, 0.0, 0.0]
         self._sg2 = [0.0, 0.0, 0.0]
+        self._still_acc = STILL_ACC
+        self._still_rate2 = STILL_RATE2
         self._sm = [0.0, 0.0, 0.0]
         self._sb = 0.0
         # attitude
@@ -373,8 +378,10 @@ class Estimator:
     # -- alignment ----------------------------------------------------------------------------
     def _accumulate(self, s: SensorSample, fu: int, acc_ok: bool, gyro_ok: bool, dt: float) -> None:
         if acc_ok:
-            a = self._sa
-            a[0] += self._ax; a[1] += self._ay; a[2] += self._az  # noqa: E702
+            a, a2 = self._sa, self._sa2
+            ax, ay, az = self._ax, self._ay, self._az
+            a[0] += ax; a[1] += ay; a[2] += az  # noqa: E702
+            a2[0] += ax * ax; a2[1] += ay * ay; a2[2] += az * az  # noqa: E702
             self._n_acc += 1
         if gyro_ok:
             g, g2 = self._sg, self._sg2
@@ -425,6 +432,18 @@ class Estimator:
         if var < STILL_GYRO_STD ** 2 and all(abs(m) <= bmax for m in mean):
             self._bx, self._by, self._bz = mean
             self._bias_init = True
+            # the motion tests of the refinement (_still_check) scale with the noise of this
+            # still window: at 0.3 m/s^2 of accel noise the fixed 0.15 m/s^2 is 3.6 sigma of the
+            # filtered noise, which ended the refinement at random within a second and left the
+            # accel bias of the first 0.2 s (2 sigma: 0.05 m/s^2, more than the observer's beta)
+            var_a = max(self._sa2[i] / n - (self._sa[i] / n) ** 2 for i in range(3))
+            dt_w = self._t / max(n - 1, 1)  # the window's mean sample interval, s
+            kf = dt_w / (STILL_TAU_S + dt_w)
+            lp = math.sqrt(kf / (2.0 - kf))  # std of the first-order low-pass of white noise / its input's
+            sa = STILL_SIGMAS * math.sqrt(max(var_a, 0.0)) * lp
+            self._still_acc = STILL_ACC if sa < STILL_ACC else (STILL_ACC_MAX if sa > STILL_ACC_MAX else sa)
+            sg = STILL_SIGMAS * math.sqrt(max(var, 0.0)) * lp
+            self._still_rate2 = max(STILL_RATE2, sg * sg)
             if self._zb_k > 0.0:  # still: the specific-force magnitude is g (+ the z accel bias)
                 zb = math.sqrt(ax * ax + ay * ay + az * az) - G
                 self._zb = ZBIAS_MAX if zb > ZBIAS_MAX else (-ZBIAS_MAX if zb < -ZBIAS_MAX else zb)
@@ -719,7 +738,8 @@ class Estimator:
         fx = self._wf[0] = self._wf[0] + (wx - self._wf[0]) * k
         fy = self._wf[1] = self._wf[1] + (wy - self._wf[1]) * k
         fz = self._wf[2] = self._wf[2] + (wz - self._wf[2]) * k
-        if (a > STILL_ACC or a < -STILL_ACC or fx * fx + fy * fy + fz * fz > STILL_RATE2
+        lim = self._still_acc
+        if (a > lim or a < -lim or fx * fx + fy * fy + fz * fz > self._still_rate2
                 or t - self._t_align > BARO_ZERO_MAX_S):
             self._refining = False  # the pending and current chunks are dropped
             return
