@@ -297,7 +297,7 @@ def test_bench_param_option_is_checked():
 @pytest.mark.parametrize("flight", [72, 94, 499])
 def test_the_paper_robustness_flights_the_asmc_crashed_fly(flight):
     """The three ASMC crashes of campaigns/paper_robustness.toml (docs/CAMPAIGNS.md), replayed bit
-    for bit, judged on ground truth: 72 and 499 (true mass 40-65 % above the guess) came from the
+    for bit, judged on ground truth: 72 and 499 (true mass 66-92 % above the 0.34 kg guess) came from the
     identifier's diagonal prior at lift-off (F_hat and then m_hat ran to their bounds), 94 from a
     still refinement that accel noise of 0.29 m/s^2 ended after 0.3 s (an accel bias the altitude
     observer could not absorb). Now each flies, takes off within 5 % and learns the mass within 3 %."""

@@ -206,7 +206,7 @@ class AltitudeAsmc(Tunable):
         mass and the force independent and unknown (variances ASMC_ID_P_M of 1/m, ASMC_ID_P_F of
         F/m), so the intercept ``c = (T0 + F)/m`` is correlated with 1/m (cov T0 P_M). A
         diagonal prior (what the identifier had) said "an offset at the centring thrust is a
-        force": at a lift-off 40 % heavier than the guess, F_hat ran to its bound and 1/m with it
+        force": at a lift-off 66-92 % heavier than the guess, F_hat ran to its bound and 1/m with it
         (3 crashes in 1000 flights of campaigns/paper_robustness.toml)."""
         pm = self.id_pm
         self._p11 = pm
