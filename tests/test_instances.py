@@ -40,7 +40,9 @@ def free_instances(count: int) -> int:
     """An instance number N such that N .. N+count-1 have all their PX4 SITL ports free."""
     rng = random.Random()
     for _ in range(200):
-        n = rng.randrange(10, 249 - count)  # (fc -i: 0..249, system ids 1..250)
+        # (fc -i: 0..249, system ids 1..250; from 12: instance 10's API port 14540 + 10 is 14550,
+        # where every instance's QGC link sends, as in PX4, so a client there sees every vehicle)
+        n = rng.randrange(12, 249 - count)
         if all(_free(base + k) for k in range(n, n + count) for base in PORTS):
             return n
     pytest.skip("no free block of PX4 SITL instance ports")

@@ -100,15 +100,22 @@ def test_mavsdk_session_attitude_velocity_manual_rtl(sitl):
     assert abs(tr["z"][k1] - tr["z"][k_home]) < 0.1 and abs(tr["vz"][k1]) < 0.05
 
 
-def test_mavsdk_classic_api_scripts(sitl):
+CLASSIC_ALL = ("telemetry", "takeoff_and_land", "offboard_position_ned", "offboard_velocity_body",
+               "offboard_attitude", "mission")
+# make test: the scripts no other MAVSDK test covers (take-off and land, body velocity and attitude
+# targets are flown by test_mavsdk_session_attitude_velocity_manual_rtl and tests/test_gcs.py); all
+# six, 55 s with a mavsdk_server each, in make robust
+CLASSIC_QUICK = ("telemetry", "offboard_position_ned", "mission")
+
+
+def _classic_api_scripts(sitl, names: tuple[str, ...]) -> None:
     pytest.importorskip("mavsdk_grpc", reason="MAVSDK-Python's classic API (pip install mavsdk-grpc) is not installed")
     port = free_port()
     s = sitl(speed=SPEED, duration=400.0, fc_args=("--gcs", f"udp:127.0.0.1:{port}"))
     url = f"udpin://127.0.0.1:{port}"
     grpc = free_port(socket.SOCK_STREAM)
     results = {}
-    for name in ("telemetry", "takeoff_and_land", "offboard_position_ned", "offboard_velocity_body",
-                 "offboard_attitude", "mission"):
+    for name in names:
         r, lines = _run([f"mavlink_tools.classic.{name}", "--url", url, "--grpc-port", str(grpc)], 150, s)
         assert r.returncode == 0, name + "\n" + "\n".join(lines) + r.stderr[-3000:] + s.describe()
         results[name] = json.loads(next(ln for ln in lines if ln.startswith("SUMMARY "))[8:])
@@ -118,8 +125,9 @@ def test_mavsdk_classic_api_scripts(sitl):
     assert tel["flight_mode"] == "HOLD" and tel["armed"] is False and tel["health_ok"]
     assert abs(tel["latitude_deg"] - 47.397742) < 1e-4  # the bundled scenario's home
     # every flight ended on the ground near home, judged by the truth
-    for name in ("takeoff_and_land", "offboard_position_ned", "offboard_velocity_body", "offboard_attitude",
-                 "mission"):
+    for name in names:
+        if name == "telemetry":
+            continue
         t0, t1 = results[name]["t"]
         w = list(tr.window(t0, t1))
         top = max(-tr["z"][k] for k in w)
@@ -130,9 +138,18 @@ def test_mavsdk_classic_api_scripts(sitl):
     t0, t1 = results["offboard_position_ned"]["t"]
     for n, e in results["offboard_position_ned"]["corners"]:
         assert min(math.hypot(tr["x"][k] - n, tr["y"][k] - e) for k in tr.window(t0, t1)) < 0.25, (n, e)
-    # offboard attitude: the roll commanded was flown
-    t0, t1 = results["offboard_attitude"]["roll_phase"]
-    late = list(tr.window(t0 + 0.5 * (t1 - t0), t1))
-    assert all(3.0 < math.degrees(tr["roll"][k]) < 7.0 for k in late)
+    if "offboard_attitude" in results:  # offboard attitude: the roll commanded was flown
+        t0, t1 = results["offboard_attitude"]["roll_phase"]
+        late = list(tr.window(t0 + 0.5 * (t1 - t0), t1))
+        assert all(3.0 < math.degrees(tr["roll"][k]) < 7.0 for k in late)
     # the mission: every item reached
     assert results["mission"]["progress"][0] == results["mission"]["progress"][1] > 0
+
+
+def test_mavsdk_classic_api_scripts(sitl):
+    _classic_api_scripts(sitl, CLASSIC_QUICK)
+
+
+@pytest.mark.robust
+def test_mavsdk_classic_api_scripts_all_six(sitl):
+    _classic_api_scripts(sitl, CLASSIC_ALL)
