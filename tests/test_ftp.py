@@ -3,7 +3,6 @@
 UDP autopilot (tests/mav_autopilot.py) that wires the server as the GCS link will."""
 from __future__ import annotations
 
-import logging
 import os
 import random
 import struct
@@ -377,51 +376,44 @@ def test_mavsdk_burst_download_survives_packet_loss(served, tmp_path):
     assert not ap.errors
 
 
-def _pymavlink_ftp(port):
-    from pymavlink import mavftp, mavutil
-
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254, source_component=190,
-                                      dialect="common")
-    assert conn.wait_heartbeat(timeout=10) is not None
-    return conn, mavftp.MAVFTP(conn, conn.target_system, conn.target_component)
-
-
-# `make robust` only. Open: pymavlink's get of the 100 kB file sometimes ends in its idle detection
-# (RemoteReplyTimeout), with 5 % loss often and without injected loss about one run in five (a burst
-# the client's socket dropped?); the same download from a script passed every time. Not yet known
-# whether pymavlink's gap handling or our server's burst is at fault. MAVProxy's FTP test below
-# (the same pymavlink module) and the MAVSDK FTP tests stay in `make test`.
-@pytest.mark.robust
-@pytest.mark.parametrize("drop", [0.0, 0.05])
-def test_pymavlink_mavftp_lists_gets_and_crcs(served, tmp_path, caplog, drop):
-    from pymavlink.mavftp import FtpError
+@pytest.mark.parametrize("drop", [0.0, pytest.param(0.05, marks=pytest.mark.robust)])
+def test_pymavlink_mavftp_lists_gets_and_crcs(served, tmp_path, drop):
+    """pymavlink's mavftp (tests/mavftp_client.py, its own process as a ground station is) lists,
+    gets the 100 kB file byte for byte (through 5 % loss: make robust), reads a part, CRCs it, and
+    gets @PARAM/param.pck answered FileNotFound the first time."""
+    import json
+    import zlib
 
     vfs, _, data = served
     port = free_udp_port()
+    out = tmp_path / "got.ulg"
     with MiniAutopilot(port, vfs=vfs, drop=drop, seed=9) as ap:
-        conn, ftp = _pymavlink_ftp(port)
+        err = open(tmp_path / "client.err", "w")  # noqa: SIM115 - closed below
+        p = subprocess.Popen([sys.executable, str(Path(__file__).with_name("mavftp_client.py")), str(port), str(out)],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True,
+                             start_new_session=True)
         try:
-            ret = ftp.cmd_list(["/log"])
-            assert ret.error_code == FtpError.Success
-            assert sorted((e.name, e.is_dir, e.size_b) for e in ret.directory_listing) == \
-                [("flight.ulg", False, 100_000), ("short.txt", False, 6)]
-            got = {}
-            ftp.cmd_get(["/log/flight.ulg"], callback=lambda fh: fh is not None and got.setdefault("data", fh.read()))
-            ret = ftp.process_ftp_reply("OpenFileRO", timeout=60)
-            assert ret.error_code == FtpError.Success and got.get("data") == data
-            assert ftp.read("/log/flight.ulg", 1000, 50_000) == data[50_000:51_000]
+            line = p.stdout.readline()
+            assert line.startswith("{"), line + (tmp_path / "client.err").read_text()
+            r = json.loads(line)
+            assert r["list"] == "Success" and r["listing"] == [["flight.ulg", False, 100_000], ["short.txt", False, 6]], r
+            assert r["get"] == "Success" and out.read_bytes() == data, r
+            assert r["part_crc"] == zlib.crc32(data[50_000:51_000]), r
             ap.drop = 0.0  # single-shot requests (pymavlink does not retry a CRC or a failed open)
-            with caplog.at_level(logging.INFO):
-                ret = ftp.cmd_crc(["/log/flight.ulg"])
-            assert ret.error_code == FtpError.Success
-            assert f"crc: /log/flight.ulg 0x{crc32_px4(data):08x}" in caplog.text
             opens_before = ap.stats_opens()
-            ftp.cmd_get(["@PARAM/param.pck?withdefaults=1"], callback=lambda fh: None)
-            ret = ftp.process_ftp_reply("OpenFileRO", timeout=10)
-            assert ret.error_code == FtpError.FileNotFound
+            p.stdin.write("go\n")
+            p.stdin.flush()
+            r = json.loads(p.stdout.readline())
+            want = f"crc: /log/flight.ulg 0x{crc32_px4(data):08x}"
+            assert r["crc"] == "Success" and any(want in ln for ln in r["crc_lines"]), r
+            assert r["param_pck"] == "FileNotFound", r
             assert ap.stats_opens() == opens_before + 1  # answered the first time: no retried open
+            assert p.wait(20) == 0, (tmp_path / "client.err").read_text()
         finally:
-            conn.close()
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+            err.close()
     assert not ap.errors
 
 
