@@ -629,7 +629,7 @@ def trend(series: list[dict], after_s: float = 600.0) -> dict:
     p99 = [s["latency_p99_us"] for s in series if s.get("latency_p99_us") is not None]
     out = {"rss_mb_per_h": None, "rss_first_mb": None, "rss_last_mb": None, "fds_min": None, "fds_max": None,
            "p99_first_us": p99[0] if p99 else None, "p99_last_us": p99[-1] if p99 else None,
-           "p99_median_us": statistics.median(p99) if p99 else None, "p99_max_us": max(p99) if p99 else None,
+           "p99_median_us": round(statistics.median(p99), 1) if p99 else None, "p99_max_us": max(p99) if p99 else None,
            "samples": len(series)}
     if len(pts) >= 3:
         tm = statistics.fmean(t for t, _ in pts)
