@@ -85,6 +85,9 @@ def sim_proc(tmp: Path, name: str, port: int, *args: str) -> Proc:
 
 
 def fc_proc(tmp: Path, name: str, hil_port: int, gcs_port: int, *args: str) -> Proc:
+    """An fc; its parameters persist in ``tmp`` (never in the checkout the bench runs from)."""
+    if "--param-file" not in args:
+        args = (*args, "--param-file", str(tmp / f"{name}-params.toml"))
     return Proc(name, ["fc.cli", "--sitl", "--sim", f"udp:127.0.0.1:{hil_port}", "--gcs", f"udp:127.0.0.1:{gcs_port}",
                        "--quiet", *args], tmp / f"{name}.log")
 
