@@ -246,18 +246,16 @@ class FlightStack:
         their initial state, every simulated-time stamp of the commander forgotten, injected
         failures cleared; then the estimate must converge at rest again before arming."""
         self.new_simulations += 1
-        self.core.reset_estimator(clock_restart=True)
-        self.commander.estimator_reset(reason, clock_restart=True)
         if self.failures.active:
             self.failures.clear()
-        self._start_settling()
+        self.realign(reason, clock_restart=True)
 
-    def realign(self, reason: str) -> None:
-        """The commander no longer trusts the inertial estimate (IMU data was unusable; disarmed):
-        the estimator starts again and must converge at rest before arming, as after a start."""
-        self.estimator_resets += 1
-        self.core.reset_estimator()
-        self.commander.estimator_reset(reason)
+    def realign(self, reason: str, clock_restart: bool = False) -> None:
+        """The estimator starts again and must converge at rest before arming, as after a start:
+        the commander no longer trusts the inertial estimate (IMU data was unusable; disarmed), or
+        (``clock_restart``) a new simulation."""
+        self.core.reset_estimator(clock_restart=clock_restart)
+        self.commander.estimator_reset(reason, clock_restart=clock_restart)
         self._start_settling()
 
     def sensors_lost(self, text: str) -> None:

@@ -441,7 +441,7 @@ class Estimator:
             kf = dt_w / (STILL_TAU_S + dt_w)
             lp = math.sqrt(kf / (2.0 - kf))  # std of the first-order low-pass of white noise / its input's
             sa = STILL_SIGMAS * math.sqrt(max(var_a, 0.0)) * lp
-            self._still_acc = STILL_ACC if sa < STILL_ACC else (STILL_ACC_MAX if sa > STILL_ACC_MAX else sa)
+            self._still_acc = min(STILL_ACC_MAX, max(STILL_ACC, sa))
             sg = STILL_SIGMAS * math.sqrt(max(var, 0.0)) * lp
             self._still_rate2 = max(STILL_RATE2, sg * sg)
             if self._zb_k > 0.0:  # still: the specific-force magnitude is g (+ the z accel bias)
