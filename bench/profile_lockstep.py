@@ -18,9 +18,10 @@ a step. Also reported: each process's CPU time per step (``/proc``: user + syste
 no instrumentation, and the cost of one timer wrapper (measured at exit and taken off the callers'
 own time: a timed call's overhead falls mostly on its caller).
 
-``--null`` (an experiment): from t = 3 s (after the take-off command) the fc's ``FlightStack.step``
-answers with the last motor command and the simulator's ``World.step`` with the same sample, so
-what remains is the two loops, the codec, the GCS link and the kernel. ``--bare``: no timers at all, only each process's CPU time per step inside its loop (user and
+``--null`` (an experiment): from t = 3 s (after the take-off command) the fc's
+``FlightStack.control_step`` (and with it the commander step) answers with the last motor command
+and the simulator's ``World.step`` with the same sample, so what remains is the two loops, the
+codec, the GCS link and the kernel. ``--bare``: no timers at all, only each process's CPU time per step inside its loop (user and
 kernel, from ``os.times``) and the steps/s. ``--base REV``: the same profile of commit REV (a
 temporary git worktree with this file copied in; parts it does not have are not timed) and of
 the working tree, run alternately ``--repeat`` times each, medians side by side. ``--icount``:
@@ -150,7 +151,8 @@ def _install_fc(t: Timers) -> None:
     t.patch(d, "_sensor_payload", "decode: sensor_payload")
     t.patch(D, "_dispatch", "daemon._dispatch (general path)")
     _wrap_sock(t, transports.FcUdpLink, "recvfrom", "sendto reply (holds the simulator's turn)")
-    t.patch(FlightStack, "step", "stack.step (battery check, glue)")
+    t.patch(FlightStack, "control_step", "stack.control_step (battery check, glue)")
+    t.patch(FlightStack, "commander_step", "stack.commander_step (after the reply; glue)")
     t.patch(FlightStack, "_battery", "stack._battery (50 Hz)")
     t.patch(FlightCore, "estimate", "core.estimate")
     t.patch(FlightCore, "control", "core.control")
@@ -223,16 +225,18 @@ def _install_null(role: str) -> None:
     if role == "fc":
         from fc.stack import FlightStack
 
-        real = FlightStack.step
+        real, real_c = FlightStack.control_step, FlightStack.commander_step
 
-        def step(self, sample):
+        def control_step(self, sample):
             if not self.commander.armed or sample.time_us < 3_000_000:
                 return real(self, sample)
+            self._t = -1  # (no commander step either)
             cmd = self.core.cmd
             cmd.time_us = sample.time_us
             return cmd
 
-        FlightStack.step = step
+        FlightStack.control_step = control_step
+        FlightStack.commander_step = real_c
     else:
         from sim_bridge.world import World
 

@@ -30,7 +30,7 @@ from fc import manual as MAN
 from fc import mission as M
 from fc.airframe import Vehicle
 from fc.envelope import Envelope
-from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable
+from fc.failsafe import COAST_AFTER_S, FRZ_MIN_ALT_M, AttitudeDR, BlindLanding, Failsafes, gyro_usable, imu_usable
 from fc.geofence import FENCE_CHECK_S, GF_HOLD, GF_LAND, GF_NONE, GF_RETURN, GF_TERMINATE, Geofence, rally_points
 from fc.geometry import G, LocalFrame, euler_from_quat, wrap_pi
 from fc.messages import (
@@ -90,6 +90,7 @@ from fc.rtl import ReturnToLaunch
 
 _OFFBOARD_T, _TAKEOFF_T, _MISSION_T, _RTL_T = MODES["OFFBOARD"], MODES["TAKEOFF"], MODES["MISSION"], MODES["RTL"]
 _POSCTL_T, _ALTCTL_T = MODES["POSCTL"], MODES["ALTCTL"]
+_MANUAL_TS = frozenset(MODES[n] for n in MANUAL_MODES)  # (main, sub) of the manual modes
 
 # MAV_FRAME of offboard setpoints (SET_POSITION_TARGET_LOCAL_NED.coordinate_frame)
 FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 7, 8, 9
@@ -124,6 +125,8 @@ class VehicleCore(Protocol):
     sample: SensorSample  # the sample it came from
 
     def controller_status(self) -> ControllerStatus: ...
+
+    def thrust_and_hover_n(self) -> tuple[float, float]: ...  # (thrust flown, hover thrust), N
 
     def estimator_status(self) -> EstimatorStatus: ...
 
@@ -1529,7 +1532,7 @@ class Commander:
         MANUAL_CONTROL for COM_RC_LOSS_T -> NAV_RCL_ACT: 1 HOLD, 2 RTL (LAND without home),
         3 LAND; 0 holds as well (the mode cannot fly without sticks). Said once, until the sticks
         come back (a new MANUAL_CONTROL) and a manual mode is selected again."""
-        if self._rc_lost or self.mode not in MANUAL_MODES or self._manual_fresh(now_us):
+        if self._rc_lost or (self.main_mode, self.sub_mode) not in _MANUAL_TS or self._manual_fresh(now_us):
             return
         self._rc_lost = True
         act = int(round(self._param("NAV_RCL_ACT", 2)))
@@ -1560,8 +1563,8 @@ class Commander:
         with its hover-thrust estimate: with a payload on board the nominal hover thrust is the
         wrong yardstick (0.636 kg against 0.486 kg kept a softly tuned ASMC above the threshold
         on the ground)."""
-        st = self.core.controller_status()
-        return st.thrust_n / self._hover_thrust(st)
+        thrust, h = self.core.thrust_and_hover_n()
+        return thrust / (h if 0.0 < h < math.inf else self.vehicle.mass * G)
 
     def _failsafes(self, now_us: int, est: StateEstimate, dt: float) -> None:
         """The failsafes that land or hold (fc/failsafe.py); only in the air."""
@@ -1724,6 +1727,17 @@ class Commander:
             return self.nav.sp
         self._set_override(b.ratio() * self._hover_thrust())
         return self.nav.sp
+
+    def decides_first(self, sample: SensorSample, est: StateEstimate) -> bool:
+        """Must the commander step on this sample before the motors fly it? Normally the host
+        flies the last setpoint and steps the commander after its reply (fc.stack.FlightStack);
+        but a failsafe flying open loop or on dead-reckoned attitude (the blind landing, a bad
+        IMU run), or a sample or estimate that can start one (IMU data unusable, an estimate
+        not finite), is decided on before the motor command, on this very sample: the fault
+        reaction is never a sample late (the blind landing's drift doubled when it was)."""
+        fs = self.fs
+        return (fs.dr is not None or fs.blind is not None or not _est_finite(est)
+                or not imu_usable(sample))
 
     def sensor_gap(self, gap_s: float, dt: float) -> Setpoint | None:
         """``--realtime``: a timer tick without a new sample, ``gap_s`` seconds after the last one.

@@ -172,6 +172,13 @@ class FlightCore:
         s.torque_lagged = e.torque_lagged
         return s
 
+    def thrust_and_hover_n(self) -> tuple[float, float]:
+        """(the collective thrust the mixer last flew, the controller's hover thrust), N: the two
+        fields of :meth:`controller_status` the land detector reads every commander step, without
+        refreshing the whole status."""
+        chain = self.chain
+        return chain.wrench.thrust, chain.ctrl.hover_thrust_n
+
     def controller_status(self) -> ControllerStatus:
         """What the controller and the mixer did in the last step, refreshed now (one reused object)."""
         st = self._ctl_status

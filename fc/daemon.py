@@ -6,9 +6,10 @@ at least every SWEEP_S of wall time and whenever the HIL socket is empty (docs/S
 
 Lockstep (default), PX4's SimulatorMavlink contract::
 
-    HIL_SENSOR(time_usec) -> stack.step (fc.stack.FlightStack: estimate, commander, control)
+    HIL_SENSOR(time_usec) -> stack.control_step (fc.stack.FlightStack: estimate, control)
                           -> exactly one HIL_ACTUATOR_CONTROLS(time_usec, flags=1)   (sent at once)
-                          -> flight log record, gcs.tick(time_usec)   (after the reply; 250 Hz of sim time)
+                          -> stack.commander_step (modes, failsafes, navigator: the next setpoint),
+                             flight log record, gcs.tick(time_usec)   (after the reply; 250 Hz of sim time)
     HIL_GPS               -> stack.gps
     HIL_STATE_QUATERNION  -> ignored (ground truth: never used for control)
 
@@ -324,12 +325,13 @@ class Daemon:
 
     # -- the sensor step -------------------------------------------------------------------------
     def _step(self, sample: SensorSample, t_rx_ns: int) -> None:
-        """estimate -> commander -> control -> one HIL_ACTUATOR_CONTROLS; then log and GCS."""
+        """estimate -> control -> one HIL_ACTUATOR_CONTROLS; then the commander (its setpoint flies
+        from the next sample), the flight log and the GCS link."""
         link = self.link
         t = sample.time_us
         stepped = False
         try:
-            cmd = self.stack.step(sample)
+            cmd = self.stack.control_step(sample)
             stepped = True
         except Exception as exc:  # never die on input: answer with the previous motor command
             self._fault("sensor step", exc)
@@ -369,6 +371,11 @@ class Daemon:
             self._t_first_ns = t_sent
         self._t_last_ns = t_sent
         # after the reply: nothing below delays the simulator
+        if stepped:
+            try:
+                self.stack.commander_step()
+            except Exception as exc:
+                self._fault("commander step", exc)
         if self.logger is not None:
             if self._ab_ns and t_sent >= self._ab_next:
                 self._ab_window(t_sent)

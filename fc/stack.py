@@ -4,9 +4,21 @@ The daemon (``fc --sitl``), the in-process runner (sim_bridge.inprocess), the ro
 (bench/rig.py), campaigns and the tests all fly through this one object; none of them copies the
 step::
 
-    sample -> battery (every BATTERY_PERIOD_US) -> core.estimate -> commander.update
-           -> core.control(sp, commander.control_mode)
-           -> ActuatorCommand (motors, gripper channel), echoing sample.time_us
+    control_step:   sample -> battery (every BATTERY_PERIOD_US) -> core.estimate
+                           -> core.control(the commander's last setpoint, commander.control_mode)
+                           -> ActuatorCommand (motors, gripper channel), echoing sample.time_us
+    commander_step: commander.update(t, estimate) -> the setpoint of the next control step
+
+:meth:`step` is the two in that order. The daemon sends the motor command between them, so the
+reply to the simulator never waits for the commander: as in PX4, where the rate and attitude
+controllers fly the latest setpoint the slower commander and navigator published. A command or
+a mode change therefore flies from the sample after the one it was decided on (2 ms at 500 Hz;
+the commander decides at most every 4 ms anyway). Faults are the exception
+(:meth:`Commander.decides_first`): while a failsafe flies open loop or on dead-reckoned attitude,
+and on a sample whose IMU data or estimate is unusable, the commander steps inside the control
+step, before the motors, as it always did (one sample late, the blind landing drifted twice as
+far). Every host flies the same order, so the daemon and the in-process runner give the same
+flight.
 
 The commander runs at most every Commander.PERIOD_US of simulated time (250 Hz); the estimator,
 the controller and the mixer on every sample. GPS fixes go to :meth:`gps`; a tick of the
@@ -122,6 +134,8 @@ class FlightStack:
         # the parameter listeners this core and commander registered (dropped by restart())
         self._listeners = [cb for cb in self.store.listeners() if id(cb) not in before]
         self._cmd = self.core.cmd
+        self._sp = self.commander.nav.sp  # the setpoint the next control step flies (the commander's last)
+        self._t = -1  # simulated time of the control step the commander has not seen yet (-1: none)
 
     def _start_settling(self) -> None:
         """The estimate is not yet known to come from a vehicle at rest (a start, a new simulation,
@@ -144,19 +158,46 @@ class FlightStack:
         return self.battery.status
 
     def step(self, sample: SensorSample) -> ActuatorCommand:
-        """One control step on one sensor sample. Returns the reused ActuatorCommand."""
+        """One control step on one sensor sample, then the commander on its estimate (its setpoint
+        flies from the next sample): :meth:`control_step` + :meth:`commander_step`. Returns the
+        reused ActuatorCommand."""
+        cmd = self.control_step(sample)
+        self.commander_step()
+        return cmd
+
+    def control_step(self, sample: SensorSample) -> ActuatorCommand:
+        """The part of a step the motor command waits for: battery (every BATTERY_PERIOD_US),
+        estimate, control on the commander's last setpoint. A host that answers a simulator sends
+        the command before :meth:`commander_step` (the daemon does: the commander is off the
+        reply's path, as PX4's commander and navigator are off its rate controller's)."""
         if self._special:
-            return self._step_special(sample)
+            return self._control_special(sample)
         core = self.core
         c = self.commander
         t = sample.time_us
         if not 0 <= t - self._bat_us < BATTERY_PERIOD_US:  # 50 Hz (and at once on a new clock)
             self._battery(t)
         est = core.estimate(sample)
-        sp = c.update(t, est)
-        cmd = core.control(sp, c.control_mode)
+        self._t = t
+        if c.decides_first(sample, est):  # a failsafe flies, or this sample may start one
+            self.commander_step()
+        cmd = core.control(self._sp, c.control_mode)
         cmd.gripper = c.gripper
         return cmd
+
+    def commander_step(self) -> None:
+        """Modes, failsafes and the navigator (Commander.update, at most every Commander.PERIOD_US)
+        on the estimate of the last :meth:`control_step`: the setpoint for the next one."""
+        t = self._t
+        if t < 0:
+            return
+        self._t = -1
+        est = self.core.est
+        c = self.commander
+        self._sp = c.update(t, est)
+        if self.settling and (c.armed or (est.converged and not self.rest.moving)):
+            self.settling = False  # converged at rest (or armed: the pilot's decision): done
+            self._update_special()
 
     def _battery(self, t: int) -> None:
         """The battery model's update at simulated time ``t`` (us), from the thrust last asked for."""
@@ -166,8 +207,9 @@ class FlightStack:
         self.battery.update(dt if dt < 0.1 else 0.1, self.core.wrench.thrust / self._thrust_max,
                             self.commander.control_mode.armed)
 
-    def _step_special(self, sample: SensorSample) -> ActuatorCommand:
-        """The step while settling or while a failure is injected (see the module docstring)."""
+    def _control_special(self, sample: SensorSample) -> ActuatorCommand:
+        """:meth:`control_step` while settling or while a failure is injected (see the module
+        docstring)."""
         core = self.core
         c = self.commander
         inj = self.failures
@@ -179,12 +221,11 @@ class FlightStack:
         if not 0 <= t - self._bat_us < BATTERY_PERIOD_US:
             self._battery(t)
         est = core.estimate(sample)
-        sp = c.update(t, est)
-        cmd = core.control(sp, c.control_mode)
+        self._t = t
+        if c.decides_first(sample, est):
+            self.commander_step()
+        cmd = core.control(self._sp, c.control_mode)
         cmd.gripper = c.gripper
-        if self.settling and (c.armed or (est.converged and not self.rest.moving)):
-            self.settling = False  # converged at rest (or armed: the pilot's decision): done
-            self._update_special()
         if inj.motors_failed:
             return inj.motors(cmd)
         return cmd

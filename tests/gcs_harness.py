@@ -76,6 +76,9 @@ class KinematicCore:
         st.hover_thrust_n = self.true_mass * G
         return st
 
+    def thrust_and_hover_n(self) -> tuple[float, float]:
+        return self.wrench.thrust, self.true_mass * G
+
     def estimator_status(self) -> EstimatorStatus:
         s = self._est_status
         e = self.est
