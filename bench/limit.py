@@ -114,16 +114,20 @@ def _pin(cpu: int | None):
     return (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
 
 
-def udp_pingpong(seconds: float = 2.0, cpu: int | None = None, work: int = 0, full: bool = False):
-    """Round trips per second of a bare UDP ping-pong between two processes (both on ``cpu`` if
-    given, as the lockstep pair); ``work``: units of codec work per side and round trip (``full``:
-    the result dict, with the work's warm cost in us)."""
+def udp_pingpong(seconds: float = 2.0, cpu: int | tuple[int, int] | None = None, work: int = 0,
+                 full: bool = False):
+    """Round trips per second of a bare UDP ping-pong between two processes, pinned as the lockstep
+    pair: both on ``cpu``, or ``(sim CPU, fc CPU)`` (the pinging side where the simulator runs, the
+    echo where the fc runs), or left to the scheduler (None); ``work``: units of codec work per
+    side and round trip (``full``: the result dict, with the work's warm cost in us)."""
+    ping_cpu, echo_cpu = cpu if isinstance(cpu, tuple) else (cpu, cpu)
     echo = subprocess.Popen([sys.executable, "-c", _ECHO, str(PONG_BYTES), str(work)], stdout=subprocess.PIPE,
-                            text=True, preexec_fn=_pin(cpu), cwd=ROOT)
+                            text=True, preexec_fn=_pin(echo_cpu), cwd=ROOT)
     try:
         port = int(echo.stdout.readline())
         r = subprocess.run([sys.executable, "-c", _PING, str(port), str(PING_BYTES), str(seconds), str(work)],
-                           capture_output=True, text=True, timeout=seconds + 60, preexec_fn=_pin(cpu), cwd=ROOT)
+                           capture_output=True, text=True, timeout=seconds + 60, preexec_fn=_pin(ping_cpu),
+                           cwd=ROOT)
         if r.returncode != 0:
             raise RuntimeError(f"ping-pong failed: {r.stderr.strip().splitlines()[-1:]}")
         res = json.loads(r.stdout.strip().splitlines()[-1])

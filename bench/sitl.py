@@ -90,14 +90,10 @@ def _lockstep_run(duration_s: float, log: bool, cpu: int | tuple | None = None, 
         stats, sim_stats = Path(tmp) / "stats.json", Path(tmp) / "sim-stats.json"
         spin = ["--spin-us", str(spin_us)] if spin_us else []
         args = ["--quiet", "--stats-file", str(stats)] + (["--log-ab", str(LOG_AB_S)] if log else []) + spin
-        split = isinstance(cpu, tuple)
         stack = SitlStack(scenario=SCENARIO, speed=0.0, duration_s=duration_s, fc_args=args,
                           sim_args=["--quiet", "--stats-file", str(sim_stats)] + spin,
-                          log_dir=str(Path(tmp) / "logs") if log else None, cpu=None if split else cpu)
+                          log_dir=str(Path(tmp) / "logs") if log else None, cpu=cpu)
         with stack:
-            if split:  # (pinned a moment after the start, before the first step)
-                for p, c in zip(stack.procs, cpu):
-                    os.sched_setaffinity(p.pid, {c})
             _take_off(stack)
             extra = probe(stack) if probe is not None else None
             stack.wait_sim(timeout_s=duration_s * 2 + 60)
@@ -178,32 +174,77 @@ def _limit(pp: list[float], co: list[float]) -> dict:
             "lockstep_limit_steps_per_s": round(limit.limit_of(p, c))}
 
 
-def measure_limit(repeat: int = 3, cpu="auto") -> dict:
-    """The limit alone (``--limit-only``): ping-pong and core loop, medians of ``repeat``."""
-    core = pick_cpu(cpu)
-    pp, co = [], []
+def measure_limit(repeat: int = 3, cpu="best") -> dict:
+    """The limit alone (``--limit-only``): ping-pong (for each placement) and core loop, medians
+    of ``repeat``."""
+    pl = placements(cpu)
+    pps: dict = {k: [] for k, _ in pl}
+    co = []
     for _ in range(repeat):
-        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        for k, c in pl:
+            pps[k].append(limit.udp_pingpong(PINGPONG_S, c))
         co.append(_core_run())
-    return _limit(pp, co)
+    if len(pl) == 1:
+        return _limit(pps[pl[0][0]], co)
+    return {k: _limit(pps[k], co) for k, _ in pl}
 
 
-def measure_quick(repeat: int = 3, duration_s: float = 30.0, cpu="auto") -> dict:
-    """``--quick``: the limit and plain lockstep runs, interleaved; the ratios of the issue."""
-    core = pick_cpu(cpu)
-    pp, co, inp, plain = [], [], [], []
+def placements(cpu="best") -> list[tuple[str, int | tuple | None]]:
+    """The lockstep pair's placements to measure: ``"best"`` -> both on one CPU and (with two CPUs
+    or more) a CPU each, the faster of them reported; anything else -> that one (pick_cpu)."""
+    if cpu != "best":
+        c = pick_cpu(cpu)
+        return [(_cpu_key(c), c)]
+    out = [("one_cpu", pick_cpu("auto"))]
+    if len(os.sched_getaffinity(0)) >= 2:
+        out.append(("cpu_each", pick_cpu("split")))
+    return out
+
+
+def _cpu_key(c) -> str:
+    return "cpu_each" if isinstance(c, tuple) else ("unpinned" if c is None else "one_cpu")
+
+
+def _placed(runs: dict, pps: dict, co: list, pl: list) -> dict:
+    """The placements' figures (suffixed ``_one_cpu`` / ``_cpu_each`` when more than one was
+    measured) and the faster placement's as the run's ``lockstep_*`` / limit figures."""
+    med = {k: statistics.median(s["steps_per_s"] for s in runs[k]) for k, _ in pl}
+    best = max(med, key=med.get)
+    cpus = dict(pl)
+    out = _limit(pps[best], co)
+    mid = sorted(runs[best], key=lambda s: s["steps_per_s"])[len(runs[best]) // 2]
+    out.update({"lockstep_steps_per_s": round(med[best]), "latency_us_p50": mid["latency_us"]["p50"],
+                "latency_us_p99": mid["latency_us"]["p99"],
+                "latency_incl_sendto_us_p50": mid["latency_incl_sendto_us"]["p50"],
+                "lockstep_cpu": _cpu_txt(cpus[best])})
+    if len(pl) > 1:
+        for k, _ in pl:
+            lim = _limit(pps[k], co)
+            m = sorted(runs[k], key=lambda s: s["steps_per_s"])[len(runs[k]) // 2]
+            out[f"lockstep_steps_per_s_{k}"] = round(med[k])
+            out[f"udp_pingpong_rt_per_s_{k}"] = lim["udp_pingpong_rt_per_s"]
+            out[f"lockstep_vs_limit_{k}"] = round(med[k] / lim["lockstep_limit_steps_per_s"], 3)
+            out[f"latency_us_p50_{k}"] = m["latency_us"]["p50"]
+    return out
+
+
+def measure_quick(repeat: int = 3, duration_s: float = 30.0, cpu="best") -> dict:
+    """``--quick``: the limit and plain lockstep runs for each placement, interleaved; the ratios
+    of the issue for the faster placement."""
+    pl = placements(cpu)
+    pps: dict = {k: [] for k, _ in pl}
+    runs: dict = {k: [] for k, _ in pl}
+    co, inp = [], []
     for _ in range(repeat):
-        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        for k, c in pl:
+            pps[k].append(limit.udp_pingpong(PINGPONG_S, c))
+            runs[k].append(_lockstep_run(duration_s, log=False, cpu=c))
         co.append(_core_run())
         inp.append(_inprocess_run())
-        plain.append(_lockstep_run(duration_s, log=False, cpu=core))
-    out = _limit(pp, co)
-    med = statistics.median(s["steps_per_s"] for s in plain)
-    mid = sorted(plain, key=lambda s: s["steps_per_s"])[len(plain) // 2]
+    out = _placed(runs, pps, co, pl)
     ip = statistics.median(inp)
-    out.update({"lockstep_steps_per_s": round(med), "inprocess_steps_per_s": round(ip),
-                "latency_us_p50": mid["latency_us"]["p50"], "lockstep_cpu": _cpu_txt(core)})
-    out.update(_ratios(out, med, ip))
+    out["inprocess_steps_per_s"] = round(ip)
+    out.update(_ratios(out, out["lockstep_steps_per_s"], ip))
     return out
 
 
@@ -214,7 +255,9 @@ def _inprocess_run() -> float:
     return run(load_scenario(SCENARIO), controller="asmc", duration_s=CORE_S, record=False).steps_per_s
 
 
-def _cpu_txt(core: int | None) -> str:
+def _cpu_txt(core: int | tuple | None) -> str:
+    if isinstance(core, tuple):
+        return f"a CPU each (sim-bridge on CPU {core[0]}, fc on CPU {core[1]})"
     return "unpinned" if core is None else f"both on CPU {core}"
 
 
@@ -229,39 +272,37 @@ def _ratios(out: dict, lockstep: float, inprocess: float | None) -> dict:
 
 
 def measure(repeat: int = 3, inprocess: float | None = None, duration_s: float = 60.0,
-            cpu="auto", unpinned: bool = True) -> dict:
-    core = pick_cpu(cpu)
+            cpu="best", unpinned: bool = True) -> dict:
+    pl = placements(cpu)
+    log_cpu = pl[0][1]  # the logging-cost runs: the first placement (one CPU by default)
     # This VM's speed drifts by 10-25 % from one run to the next (even from one second to the
     # next), far more than the logging cost: runs without and with logging would compare the
     # drift. So the logging cost comes from within one run: the fc logs in every other window of
     # LOG_AB_S wall seconds (--log-ab) and sums steps and wall time per state. The limit's runs
-    # (ping-pong, core loop) go in the same rounds, so the ratio to it sees the same drift.
-    plain, logged, pp, co = [], [], [], []
+    # (ping-pong for each placement, core loop) go in the same rounds, so the ratio to it sees the
+    # same drift.
+    pps: dict = {k: [] for k, _ in pl}
+    runs: dict = {k: [] for k, _ in pl}
+    logged, co = [], []
     for _ in range(repeat):
-        pp.append(limit.udp_pingpong(PINGPONG_S, core))
+        for k, c in pl:
+            pps[k].append(limit.udp_pingpong(PINGPONG_S, c))
+            runs[k].append(_lockstep_run(duration_s, log=False, cpu=c))
         co.append(_core_run())
-        plain.append(_lockstep_run(duration_s, log=False, cpu=core))
-        logged.append(_lockstep_run(duration_s, log=True, cpu=core))
-    sps = [s["steps_per_s"] for s in plain]
-    sps_log = [s["log_ab"]["on"]["steps_per_s"] for s in logged]
-    med = statistics.median(sps)
+        logged.append(_lockstep_run(duration_s, log=True, cpu=log_cpu))
+    out = _placed(runs, pps, co, pl)
+    med = out["lockstep_steps_per_s"]
     cost = statistics.median(s["log_ab"]["overhead_pct"] for s in logged) / 100.0
-    mid = sorted(plain, key=lambda s: s["steps_per_s"])[len(plain) // 2]
     rt = _realtime_run(10.0)["realtime"]
-    out = {
-        "lockstep_steps_per_s": round(med),
-        "lockstep_steps_per_s_logging": round(statistics.median(sps_log)),
+    out.update({
+        "lockstep_steps_per_s_logging": round(statistics.median(s["log_ab"]["on"]["steps_per_s"] for s in logged)),
         "logging_overhead_pct": round(100.0 * cost, 2),
-        "latency_us_p50": mid["latency_us"]["p50"],
-        "latency_us_p99": mid["latency_us"]["p99"],
-        "latency_incl_sendto_us_p50": mid["latency_incl_sendto_us"]["p50"],
+        "logging_cpu": _cpu_txt(log_cpu),
         "rt_lateness_us_p50": rt["lateness_us"]["p50"],
         "rt_lateness_us_p99": rt["lateness_us"]["p99"],
         "rt_missed_pct": round(rt["missed_pct"], 3),
-        "lockstep_cpu": _cpu_txt(core),
-    }
-    out.update(_limit(pp, co))
-    if core is not None and unpinned:
+    })
+    if unpinned and all(c is not None for _, c in pl):
         free = statistics.median(_lockstep_run(duration_s, log=False)["steps_per_s"] for _ in range(repeat))
         out["lockstep_steps_per_s_unpinned"] = round(free)
         out["lockstep_pinning_gain"] = round(med / free, 2) if free else None
@@ -273,7 +314,9 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap = argparse.ArgumentParser(prog="python -m bench.sitl", description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=1, help="runs per figure (median); default 1")
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per lockstep run")
-    ap.add_argument("--cpu", default="auto", help="auto (default): both processes on one CPU; none; or a CPU number")
+    ap.add_argument("--cpu", default="best",
+                    help="best (default): both processes on one CPU and on a CPU each, the faster reported; "
+                         "auto: both on one CPU; split: a CPU each; none: the scheduler's; or a CPU number")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--limit-only", action="store_true", help="only the limit: ping-pong and core loop")
     mode.add_argument("--quick", action="store_true",
@@ -283,8 +326,8 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     a = ap.parse_args(argv)
     if a.repeat < 1 or a.duration <= 0:
         ap.error("--repeat and --duration must be positive")
-    if a.cpu not in ("auto", "none") and not a.cpu.isdigit():
-        ap.error("--cpu must be auto, none or a CPU number")
+    if a.cpu not in ("best", "auto", "split", "none") and not a.cpu.isdigit():
+        ap.error("--cpu must be best, auto, split, none or a CPU number")
     if a.limit_only:
         res = measure_limit(repeat=a.repeat, cpu=a.cpu)
     elif a.spin:

@@ -50,8 +50,8 @@ class SitlStack:
     param_file: str | None = "none"  # fc --param-file: "none" (default) so runs never share stored parameters
     sim_args: list = field(default_factory=list)
     quiet: bool = True
-    cpu: int | None = None  # pin both processes to this CPU (lockstep is serial: one CPU avoids
-    #                         cross-CPU wake-ups, about 1.8x faster on a 2-core VM; docs/SITL.md)
+    cpu: int | tuple[int, int] | None = None  # pin both processes to this CPU, or (sim CPU, fc CPU):
+    #                         one each (docs/SITL.md, "Performance": which is faster depends on the load)
     hil_port: int = 0
     gcs_port: int = 0
     procs: list = field(default_factory=list)
@@ -69,14 +69,13 @@ class SitlStack:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def _spawn(self, args: list[str], name: str) -> subprocess.Popen:
+    def _spawn(self, args: list[str], name: str, cpu: int | None = None) -> subprocess.Popen:
         if self.quiet:
             log = tempfile.NamedTemporaryFile(prefix=f"{name}-", suffix=".log", delete=False)
             self._logs.append(log)
             out = err = log
         else:
             out = err = None
-        cpu = self.cpu
         pin = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
         p = subprocess.Popen([sys.executable, "-m", *args], stdout=out, stderr=err, start_new_session=True,
                              preexec_fn=pin)
@@ -108,7 +107,8 @@ class SitlStack:
         if self.truth_csv:
             sim += ["--log", str(self.truth_csv)]
         sim += list(self.sim_args)
-        self._spawn(sim, "sim-bridge")
+        sim_cpu, fc_cpu = self.cpu if isinstance(self.cpu, tuple) else (self.cpu, self.cpu)
+        self._spawn(sim, "sim-bridge", sim_cpu)
         time.sleep(0.3)  # let it bind before the fc's first heartbeat
         fc = ["fc.cli", "--sitl", "--sim", ep, "--gcs", f"udp:127.0.0.1:{self.gcs_port}"]
         if self.realtime:
@@ -120,7 +120,7 @@ class SitlStack:
         fc += list(self.fc_args)
         if self.param_file is not None and "--param-file" not in fc:
             fc += ["--param-file", str(self.param_file)]
-        self._spawn(fc, "fc")
+        self._spawn(fc, "fc", fc_cpu)
         time.sleep(0.2)
         for p in self.procs:
             if p.poll() is not None:

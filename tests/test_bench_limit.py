@@ -30,6 +30,43 @@ def test_udp_pingpong_between_two_processes_runs():
     assert res["rt_per_s"] > 0 and res["work_warm_us"] > 0
 
 
+def test_udp_pingpong_a_process_on_each_cpu_runs_pinned_there(monkeypatch):
+    allowed = os.sched_getaffinity(0)
+    if len(allowed) < 2:
+        pytest.skip("one CPU")
+    pins = []
+    real = limit._pin
+    monkeypatch.setattr(limit, "_pin", lambda c: pins.append(c) or real(c))
+    a, b = sitl.pick_cpu("split")
+    assert limit.udp_pingpong(0.2, (a, b)) > 0
+    assert pins == [b, a]  # the echo (the fc's side) on the fc's CPU, the pinging side on the simulator's
+
+
+def test_the_bench_reports_the_faster_placement_with_its_own_limit():
+    pl = sitl.placements("best")
+    assert pl[0] == ("one_cpu", sitl.pick_cpu("auto"))
+    assert len(pl) == (2 if len(os.sched_getaffinity(0)) >= 2 else 1)
+    assert sitl.placements("auto") == [("one_cpu", sitl.pick_cpu("auto"))]
+
+    def run(sps, p50):
+        return {"steps_per_s": sps, "latency_us": {"p50": p50, "p99": 2 * p50}, "latency_incl_sendto_us": {"p50": p50}}
+
+    two = [("one_cpu", 0), ("cpu_each", (0, 1))]
+    runs = {"one_cpu": [run(6000, 50.0), run(6200, 52.0), run(5000, 60.0)],
+            "cpu_each": [run(8000, 40.0), run(7000, 45.0), run(9000, 38.0)]}
+    pps = {"one_cpu": [40_000.0] * 3, "cpu_each": [30_000.0] * 3}
+    out = sitl._placed(runs, pps, [20_000.0] * 3, two)
+    assert out["lockstep_steps_per_s"] == 8000 and out["latency_us_p50"] == 40.0
+    assert out["lockstep_cpu"].startswith("a CPU each") and out["udp_pingpong_rt_per_s"] == 30_000
+    assert out["lockstep_limit_steps_per_s"] == round(limit.limit_of(30_000.0, 20_000.0))
+    assert out["lockstep_vs_limit_one_cpu"] == round(6000 / limit.limit_of(40_000.0, 20_000.0), 3)
+    assert out["lockstep_vs_limit_cpu_each"] == round(8000 / limit.limit_of(30_000.0, 20_000.0), 3)
+    runs["cpu_each"] = [run(5000, 40.0)] * 3  # slower now: one CPU is reported, with its own ping-pong
+    out = sitl._placed(runs, pps, [20_000.0] * 3, two)
+    assert out["lockstep_steps_per_s"] == 6000 and out["udp_pingpong_rt_per_s"] == 40_000
+    assert out["lockstep_cpu"] == "both on CPU 0"
+
+
 def test_pick_cpu():
     allowed = os.sched_getaffinity(0)
     assert sitl.pick_cpu("auto") == min(allowed) and sitl.pick_cpu("none") is None and sitl.pick_cpu(None) is None
