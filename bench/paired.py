@@ -3,7 +3,7 @@ the two-process lockstep of ``--base`` and of the working tree (or ``--head``), 
 (base, head, base, head, ...) so that the drift of a shared VM falls on both alike.
 
     python -m bench.paired --base REV [--head REV] [--rounds N] [--seconds S] [--lockstep-seconds S]
-                           [--icount] [--out FILE.json]
+                           [--cpu auto|split|both] [--icount] [--out FILE.json]
 
 - ``inprocess_steps_per_s``: ``sim_bridge.inprocess.run`` on scenarios/mass_change.toml (asmc, no
   recording), each tree's own code (since the flight stack: estimator, commander and controller;
@@ -11,7 +11,8 @@ the two-process lockstep of ``--base`` and of the working tree (or ``--head``), 
 - ``core_steps_per_s``: the bare core loop (plant, sensors, estimator, controller, mixer: no
   commander), ``sim_bridge.inprocess.core_steps_per_s`` (the in-process loop of a tree before it);
 - ``lockstep_steps_per_s``: ``bench.sitl._lockstep_run`` (sim-bridge + fc --sitl pinned to one CPU),
-  each tree's own processes;
+  each tree's own processes; with ``--cpu split`` a CPU each, with ``--cpu both`` each placement
+  (``lockstep_steps_per_s_cpu_each``, ``latency_p50_us_cpu_each`` for the second);
 - ``--icount``: also the instructions per in-process step under valgrind (callgrind counts
   instructions, not seconds: the same every run, whatever else the machine does), from two runs of
   different length (start-up cancels out).
@@ -55,7 +56,7 @@ else:
 _LOCKSTEP = """
 import json, sys
 from bench.sitl import _lockstep_run, pick_cpu
-st = _lockstep_run(float(sys.argv[1]), False, pick_cpu("auto"))
+st = _lockstep_run(float(sys.argv[1]), False, pick_cpu(sys.argv[2]))
 print(json.dumps({"steps_per_s": st["steps_per_s"], "latency_p50_us": st["latency_us"]["p50"]}))
 """
 
@@ -93,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     ap.add_argument("--seconds", type=float, default=20.0, help="in-process flight, simulated s")
     ap.add_argument("--lockstep-seconds", type=float, default=30.0, help="lockstep flight, simulated s (0: skip)")
     ap.add_argument("--icount", action="store_true", help="also instructions per step under valgrind")
+    ap.add_argument("--cpu", default="auto", choices=("auto", "split", "both"),
+                    help="the lockstep pair: both on one CPU (auto), a CPU each (split), or both placements")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="paired-"))
@@ -100,18 +103,20 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
     try:
         trees["base"] = _worktree(a.base, tmp)
         trees["head"] = _worktree(a.head, tmp) if a.head else ROOT
-        res: dict = {k: {"inprocess_steps_per_s": [], "core_steps_per_s": [], "lockstep_steps_per_s": [],
-                         "latency_p50_us": []} for k in trees}
+        places = [("", a.cpu)] if a.cpu != "both" else [("", "auto"), ("_cpu_each", "split")]
+        res: dict = {k: {"inprocess_steps_per_s": [], "core_steps_per_s": [],
+                         **{f"{m}{sfx}": [] for sfx, _ in places for m in ("lockstep_steps_per_s", "latency_p50_us")}}
+                     for k in trees}
         for k in range(a.rounds):
             for name, tree in trees.items():
                 r = _py(tree, _INPROC, str(a.seconds))
                 res[name]["inprocess_steps_per_s"].append(r["steps_per_s"])
                 r = _py(tree, _CORE, str(a.seconds))
                 res[name]["core_steps_per_s"].append(r["steps_per_s"])
-                if a.lockstep_seconds > 0:
-                    r = _py(tree, _LOCKSTEP, str(a.lockstep_seconds))
-                    res[name]["lockstep_steps_per_s"].append(r["steps_per_s"])
-                    res[name]["latency_p50_us"].append(r["latency_p50_us"])
+                for sfx, cpu in places if a.lockstep_seconds > 0 else ():
+                    r = _py(tree, _LOCKSTEP, str(a.lockstep_seconds), cpu)
+                    res[name][f"lockstep_steps_per_s{sfx}"].append(r["steps_per_s"])
+                    res[name][f"latency_p50_us{sfx}"].append(r["latency_p50_us"])
             print(f"round {k + 1}/{a.rounds}: " + "; ".join(
                 f"{n} in-process {v['inprocess_steps_per_s'][-1]:.0f}, core {v['core_steps_per_s'][-1]:.0f}"
                 + (f", lockstep {v['lockstep_steps_per_s'][-1]:.0f}" if v["lockstep_steps_per_s"] else "")
@@ -122,9 +127,9 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a measurem
         summary = {"base": a.base, "head": a.head or "working tree", "rounds": a.rounds}
         print(f"\n{'':28}{'base':>12}{'head':>12}{'head/base':>11}")
         for key in ("inprocess_steps_per_s", "core_steps_per_s", "lockstep_steps_per_s", "latency_p50_us",
-                    "instructions_per_step"):
+                    "lockstep_steps_per_s_cpu_each", "latency_p50_us_cpu_each", "instructions_per_step"):
             vals = {n: res[n].get(key) for n in trees}
-            if not vals["base"]:
+            if not vals["base"] or not vals["head"]:
                 continue
             b, h = (statistics.median(v) if isinstance(v, list) else v for v in (vals["base"], vals["head"]))
             summary[key] = {"base": b, "head": h, "ratio": h / b}
