@@ -319,11 +319,11 @@ def _run(duration_s: float, cpu: int | None, tmp: Path, bare: bool = False, null
     from mavlink_tools.launch import SitlStack
 
     class Profiled(SitlStack):
-        def _spawn(self, args, name):
+        def _spawn(self, args, name, *cpu):  # (cpu: SitlStack's per-process CPU, where it has one)
             role = "fc" if args[0] == "fc.cli" else "sim"
             return super()._spawn(["bench.profile_lockstep", "--role", role, "--out", str(tmp / f"{role}.json"),
                                    *(["--bare"] if bare else []), *(["--null"] if null else []), "--", *args[1:]],
-                                  name)
+                                  name, *cpu)
 
     stats = tmp / "stats.json"
     stack = Profiled(scenario=SCENARIO, speed=0.0, duration_s=duration_s,

@@ -107,3 +107,23 @@ def test_timers_exclusive_time_adds_up():
     assert excl_o == incl_o - incl_i and 0 <= excl_o < incl_o
     t.patch(o, "no_such_attribute")  # an older tree without the part: skipped
     assert "no_such_attribute" not in t.acc and outer() == 2 * sum(range(2000))
+
+
+def test_the_lockstep_profiler_times_both_processes(tmp_path):
+    """``python -m bench.profile_lockstep`` (docs/BENCHMARKS.md's breakdown) runs end to end: both
+    processes started through it, the parts of the step timed, the two split parts of the fc's
+    step among them."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "p.json"
+    r = subprocess.run([sys.executable, "-m", "bench.profile_lockstep", "--duration", "10", "--json", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=limit.ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(out.read_text())
+    assert d["steps"] > 0 and d["steps_per_s"] > 0
+    fc, sim = d["fc"]["parts_us"], d["sim"]["parts_us"]
+    for part in ("core.estimate", "core.control", "commander.update", "stack.control_step (battery check, glue)"):
+        assert fc.get(part, 0) > 0, (part, sorted(fc))
+    assert sim.get("plant.step (dynamics)", 0) > 0, sorted(sim)
