@@ -751,3 +751,55 @@ def test_heartbeat_mode_flags_as_px4():
         assert flags() & ML.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     finally:
         h.close()
+
+
+def test_streams_are_framed_byte_for_byte_as_pymavlink_frames_them():
+    """fc/links/mavframe.py frames every streamed message (and any other pymavlink message) as
+    pymavlink's own pack does: the same bytes for the same sequence number, on an unsigned link;
+    a signing link goes through pymavlink (the signature)."""
+    import random
+
+    from pymavlink.dialects.v20 import common as ML2
+
+    from fc.links import mavframe
+    from fc.param_metadata import MAVLink_component_metadata_message
+
+    b = Bench(valid_after_s=0.5)
+    try:
+        b.run(2.0)  # a converged estimate, home, a GPS fix: every builder has something to say
+        link = b.h.gcs.links[0]
+        enc = link.enc
+        built = 0
+        for builder in b.h.gcs.streams.builders.values():
+            msg = builder(link)
+            if msg is None:
+                continue
+            for seq in (0, 77, 255):
+                enc.seq = seq
+                fast = mavframe.pack(msg, enc)
+                del msg._pack  # pymavlink's own framing again
+                assert fast == msg.pack(enc), (msg.get_type(), seq)
+                assert enc.seq == seq  # used, not advanced (as pymavlink's pack)
+            built += 1
+        assert built >= 12, built
+        # trailing zeros trimmed to one byte, as pymavlink does; a custom message (COMPONENT_METADATA)
+        rng = random.Random(7)
+        for msg in (enc.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                    enc.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+                    enc.statustext_encode(6, b"x" * 50, 0, 0),
+                    enc.local_position_ned_encode(rng.getrandbits(32), *(rng.uniform(-1e3, 1e3) for _ in range(6))),
+                    MAVLink_component_metadata_message(123, 0xDEADBEEF, "mftp://[;comp=1]/x.json")):
+            fast = mavframe.pack(msg, enc)
+            del msg._pack
+            assert fast == msg.pack(enc), msg.get_type()
+        # signed: pymavlink's path, the signature included
+        sig = ML2.MAVLink(None, 1, 1)
+        sig.signing.secret_key = bytes(range(32))
+        sig.signing.link_id = 1
+        sig.signing.sign_outgoing = True
+        sig.signing.timestamp = 1_000_000
+        m = sig.heartbeat_encode(2, 12, 0, 0, 0, 3)
+        frame = mavframe.pack(m, sig)
+        assert frame[2] & ML2.MAVLINK_IFLAG_SIGNED and len(frame) == 12 + len(m._payload) + 13
+    finally:
+        b.close()

@@ -59,4 +59,4 @@ def test_importing_the_link_loads_no_estimator_or_controller():
     code = ("import sys, fc.links.hil; print(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('fc', 'sim_bridge', 'mavlink_tools', 'numpy') and not m.startswith('fc.links.hil')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "['fc', 'fc.geometry', 'fc.links', 'fc.messages']"
+    assert out.strip() == "['fc', 'fc.geometry', 'fc.links', 'fc.links.mavframe', 'fc.messages']"  # (framing)

@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as ML
 
 from fc import signing as SG
 from fc.commander import Commander
+from fc.links.mavframe import pack as _pack
 from fc.messages import ControllerStatus, EstimatorStatus, GpsSample, StateEstimate
 from fc.modes import SEV_INFO, SEV_WARNING
 
@@ -192,7 +193,7 @@ class GcsServer:
         if sg is not None:
             sg.prepare(link.enc)  # signed while the link has a key (telemetry keeps flowing, signed)
         try:
-            buf = msg.pack(link.enc)
+            buf = _pack(msg, link.enc)  # == msg.pack(link.enc), byte for byte (fc/links/mavframe.py)
         except Exception:  # a value out of its field's range: a bug, but never fatal
             self.stats["tx_errors"] += 1
             return

@@ -24,8 +24,8 @@ from pymavlink.dialects.v20 import common as ML
 
 from fc import signing as SG
 from fc.links.ftp import FtpServer, VirtualFS
-from fc.links.hil.fastpath import crc16
 from fc.links.logdl import LogServer
+from fc.links.mavframe import frame_v2
 from fc.modes import SEV_NOTICE, SEV_WARNING, mode_of_custom
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -39,25 +39,13 @@ LOG_MESSAGES = ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_
 
 # The bulk of a transfer, LOG_DATA and FILE_TRANSFER_PROTOCOL, is framed here (MAVLink 2, unsigned,
 # byte for byte what pymavlink's pack gives: tests/test_gcs_services.py) in about 2.3 us instead of
-# pymavlink's 21 us; a signed link takes pymavlink's path (the signature)
-_HDR = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid
-_CRC = struct.Struct("<H")
+# pymavlink's 21 us (fc.links.mavframe.frame_v2); a signed link takes pymavlink's path (the signature)
 _LOG_DATA = struct.Struct("<IHB90s")  # wire order: ofs, id, count, data
 _FTP = struct.Struct("<BBB251s")  # target_network, target_system, target_component, payload
 _LOG_DATA_ID = bytes((ML.MAVLINK_MSG_ID_LOG_DATA & 0xFF, ML.MAVLINK_MSG_ID_LOG_DATA >> 8, 0))
 _FTP_ID = bytes((ML.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL & 0xFF, ML.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL >> 8, 0))
 _LOG_DATA_EXTRA = bytes((ML.MAVLink_log_data_message.crc_extra,))
 _FTP_EXTRA = bytes((ML.MAVLink_file_transfer_protocol_message.crc_extra,))
-
-
-def frame_v2(enc, id3: bytes, extra: bytes, payload: bytes) -> bytes:
-    """An unsigned MAVLink 2 frame from ``enc`` (a pymavlink MAVLink: its ids; its sequence number
-    is used and advanced): the payload's trailing zeros trimmed (one kept), CRC with crc_extra."""
-    payload = payload.rstrip(b"\0") or b"\0"
-    seq = enc.seq
-    enc.seq = (seq + 1) & 0xFF
-    body = _HDR.pack(len(payload), 0, 0, seq, enc.srcSystem, enc.srcComponent) + id3 + payload
-    return b"\xfd" + body + _CRC.pack(crc16(body + extra, 0xFFFF))
 
 
 @dataclass

@@ -13,12 +13,14 @@ with these fast encoders and decoders; the decoded tuples are in :mod:`fc.links.
 """
 from __future__ import annotations
 
-import binascii
 import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from fc.geometry import DEFAULT_ORIGIN
+from fc.links.mavframe import _crc_binascii, crc16  # noqa: F401 (_crc_binascii: hil's tests)
+from fc.links.mavframe import frame_v2 as _frame
+from fc.links.mavframe import id3 as _id3
 from fc.messages import ActuatorCommand, GpsSample, SensorSample
 
 from .constants import (
@@ -54,23 +56,10 @@ _STATE_CLS = mavlink.MAVLink_hil_state_quaternion_message
 _GPS_CLS = mavlink.MAVLink_hil_gps_message
 _GPS_S = _GPS_CLS.unpacker  # "<QiiiHHHhhhHBBBH", 39 bytes (wire order; fieldnames order differs)
 _STATE_S = _STATE_CLS.unpacker  # "<Q4ffffiiihhhHHhhh", 64 bytes
-_HDR_S = struct.Struct("<BBBBBB")  # len, incompat, compat, seq, sysid, compid (after the magic)
 _CRC_S = struct.Struct("<H")
 _MARKER_V2 = mavlink.PROTOCOL_MARKER_V2  # 0xFD, the first byte of a MAVLink 2 frame
-_MAGIC2 = bytes((_MARKER_V2,))
 _HDR_LEN = mavlink.HEADER_LEN_V2  # 10: magic, len, incompat, compat, seq, sysid, compid, msgid[3]
 _OVERHEAD = _HDR_LEN + _CRC_S.size  # 12: an unsigned frame is this much longer than its payload
-_BIT_REVERSE = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-
-
-def _crc_binascii(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX (MAVLink's x25) with the C CRC-CCITT of binascii: the reflected CRC of some
-    bytes is the bit-reversed unreflected CRC of the bit-reversed bytes (init 0xFFFF either way)."""
-    r = binascii.crc_hqx(data.translate(_BIT_REVERSE), _BIT_REVERSE[crc & 0xFF] << 8 | _BIT_REVERSE[crc >> 8])
-    return _BIT_REVERSE[r & 0xFF] << 8 | _BIT_REVERSE[r >> 8]
-
-
-crc16 = getattr(mavlink, "mcrf4xx", None) or _crc_binascii  # (data, init) -> MAVLink CRC
 
 
 # A frame qualifies for the fast path when it is exactly one unsigned MAVLink 2 frame (magic 0xFD,
@@ -171,22 +160,8 @@ _FAST_DECODERS = {MSG_HIL_SENSOR: fast_decode_sensor, MSG_HIL_ACTUATOR_CONTROLS:
                   MSG_HIL_STATE_QUATERNION: fast_decode_truth, MSG_HIL_GPS: fast_decode_gps}
 
 
-def _id3(msg_id: int) -> bytes:
-    """The 3-byte little-endian message id of a MAVLink 2 header."""
-    return bytes((msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16))
-
-
 _SENSOR_ID3, _ACT_ID3, _STATE_ID3, _GPS_ID3 = (_id3(i) for i in (MSG_HIL_SENSOR, MSG_HIL_ACTUATOR_CONTROLS,
                                                                  MSG_HIL_STATE_QUATERNION, MSG_HIL_GPS))
-
-
-def _frame(mav, id3: bytes, extra: bytes, payload: bytes) -> bytes:
-    """MAVLink 2 framing as pymavlink's MAVLink_message._pack (unsigned): header with ``mav``'s
-    sequence number (advanced), sysid and compid, CRC over header[1:] + payload + crc_extra."""
-    seq = mav.seq
-    mav.seq = (seq + 1) & 0xFF
-    body = _HDR_S.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent) + id3 + payload
-    return _MAGIC2 + body + _CRC_S.pack(crc16(body + extra, 0xFFFF))
 
 
 class Codec:
@@ -230,7 +205,7 @@ class Codec:
         return buf
 
     # -- fast encoders (byte-identical to pack(); pymavlink does it when signing) ----------------
-    # The payload with its trailing zero bytes trimmed (at least one kept), framed by _frame.
+    # The payload framed by _frame (fc.links.mavframe.frame_v2: trailing zero bytes trimmed, one kept).
     def encode_sensor(self, s: SensorSample) -> bytes:
         """``pack(sensor_to_msg(s))``, byte for byte."""
         mav = self.mav
@@ -243,8 +218,7 @@ class Codec:
             fu = FIELDS_ALL
         payload = _SENSOR_S.pack(int(s.time_us), s.ax, s.ay, s.az, s.gx, s.gy, s.gz, s.mx, s.my, s.mz,
                                  s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_c, fu, 0)
-        payload = payload.rstrip(b"\0") or b"\0"  # the id byte is 0: always something to trim
-        return _frame(mav, _SENSOR_ID3, _SENSOR_EXTRA, payload)
+        return _frame(mav, _SENSOR_ID3, _SENSOR_EXTRA, payload)  # (trims: the id byte is 0)
 
     def encode_controls(self, cmd: ActuatorCommand, lockstep: bool = True) -> bytes:
         """``pack(cmd_to_msg(cmd, lockstep))``, byte for byte (the last byte, ``mode``, is never 0:
@@ -274,8 +248,7 @@ class Codec:
         mav = self.mav
         if mav.signing.sign_outgoing:
             return self.pack(truth_to_msg(time_us, truth, origin, accel_frd))
-        payload = _STATE_S.pack(*truth_fields(time_us, truth, origin, accel_frd)).rstrip(b"\0") or b"\0"
-        return _frame(mav, _STATE_ID3, _STATE_EXTRA, payload)
+        return _frame(mav, _STATE_ID3, _STATE_EXTRA, _STATE_S.pack(*truth_fields(time_us, truth, origin, accel_frd)))
 
     def encode_gps(self, g: GpsSample) -> bytes:
         """``pack(gps_to_msg(g))``, byte for byte."""
@@ -284,7 +257,7 @@ class Codec:
             return self.pack(gps_to_msg(g))
         f = gps_fields(g)
         payload = _GPS_S.pack(f[0], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], f[11], f[1],
-                              f[12], f[13], f[14]).rstrip(b"\0") or b"\0"
+                              f[12], f[13], f[14])
         return _frame(mav, _GPS_ID3, _GPS_EXTRA, payload)
 
     def feed(self, data: bytes, datagram: bool = False) -> list:
