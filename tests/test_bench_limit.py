@@ -127,3 +127,21 @@ def test_the_lockstep_profiler_times_both_processes(tmp_path):
     for part in ("core.estimate", "core.control", "commander.update", "stack.control_step (battery check, glue)"):
         assert fc.get(part, 0) > 0, (part, sorted(fc))
     assert sim.get("plant.step (dynamics)", 0) > 0, sorted(sim)
+
+
+def test_soak_descriptor_target_sees_a_leak_not_a_file_open_at_a_sample():
+    """bench/faults.py's soak (make robust): a descriptor leak raises the floor (the fewest open
+    over FD_WINDOW samples) and fails the target; one sample taken while a writer thread had a file
+    open does not."""
+    from bench import faults
+
+    def series(fds):
+        return [{"t_s": 600.0 + 60.0 * i, "rss_kb": 1000, "fds": f, "latency_p99_us": 1.0} for i, f in enumerate(fds)]
+
+    flat = [8] * 60
+    flat[30] = 9
+    r = faults.trend(series(flat))
+    assert (r["fds_floor_first"], r["fds_floor_last"], r["fds_transient_samples"]) == (8, 8, 1)
+    leak = [8 + i // 20 for i in range(60)]  # one more every 20 samples
+    r = faults.trend(series(leak))
+    assert r["fds_floor_last"] > r["fds_floor_first"]
