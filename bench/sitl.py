@@ -208,23 +208,24 @@ def _cpu_key(c) -> str:
 def _placed(runs: dict, pps: dict, co: list, pl: list) -> dict:
     """The placements' figures (suffixed ``_one_cpu`` / ``_cpu_each`` when more than one was
     measured) and the faster placement's as the run's ``lockstep_*`` / limit figures."""
-    med = {k: statistics.median(s["steps_per_s"] for s in runs[k]) for k, _ in pl}
-    best = max(med, key=med.get)
-    cpus = dict(pl)
-    out = _limit(pps[best], co)
-    mid = sorted(runs[best], key=lambda s: s["steps_per_s"])[len(runs[best]) // 2]
-    out.update({"lockstep_steps_per_s": round(med[best]), "latency_us_p50": mid["latency_us"]["p50"],
+    per = {}
+    for k, c in pl:
+        med = statistics.median(s["steps_per_s"] for s in runs[k])
+        mid = sorted(runs[k], key=lambda s: s["steps_per_s"])[len(runs[k]) // 2]  # the median run
+        per[k] = (med, mid, _limit(pps[k], co), c)
+    best = max(per, key=lambda k: per[k][0])
+    med, mid, lim, c = per[best]
+    out = dict(lim)
+    out.update({"lockstep_steps_per_s": round(med), "latency_us_p50": mid["latency_us"]["p50"],
                 "latency_us_p99": mid["latency_us"]["p99"],
                 "latency_incl_sendto_us_p50": mid["latency_incl_sendto_us"]["p50"],
-                "lockstep_cpu": _cpu_txt(cpus[best])})
+                "lockstep_cpu": _cpu_txt(c)})
     if len(pl) > 1:
-        for k, _ in pl:
-            lim = _limit(pps[k], co)
-            m = sorted(runs[k], key=lambda s: s["steps_per_s"])[len(runs[k]) // 2]
-            out[f"lockstep_steps_per_s_{k}"] = round(med[k])
+        for k, (med, mid, lim, _) in per.items():
+            out[f"lockstep_steps_per_s_{k}"] = round(med)
             out[f"udp_pingpong_rt_per_s_{k}"] = lim["udp_pingpong_rt_per_s"]
-            out[f"lockstep_vs_limit_{k}"] = round(med[k] / lim["lockstep_limit_steps_per_s"], 3)
-            out[f"latency_us_p50_{k}"] = m["latency_us"]["p50"]
+            out[f"lockstep_vs_limit_{k}"] = round(med / lim["lockstep_limit_steps_per_s"], 3)
+            out[f"latency_us_p50_{k}"] = mid["latency_us"]["p50"]
     return out
 
 

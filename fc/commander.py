@@ -1564,7 +1564,7 @@ class Commander:
         wrong yardstick (0.636 kg against 0.486 kg kept a softly tuned ASMC above the threshold
         on the ground)."""
         thrust, h = self.core.thrust_and_hover_n()
-        return thrust / (h if 0.0 < h < math.inf else self.vehicle.mass * G)
+        return thrust / self._hover_thrust(h)
 
     def _failsafes(self, now_us: int, est: StateEstimate, dt: float) -> None:
         """The failsafes that land or hold (fc/failsafe.py); only in the air."""
@@ -1656,10 +1656,11 @@ class Commander:
         commands switch from step to step, the rotors low-pass them)."""
         return AttitudeDR(self.vehicle, *self.fs.good, torque=self.core.estimator_status().torque_lagged)
 
-    def _hover_thrust(self, st: ControllerStatus | None = None) -> float:
-        """N: the controller's hover thrust (ControllerStatus.hover_thrust_n), else that of the
-        airframe's nominal mass."""
-        h = (st or self.core.controller_status()).hover_thrust_n
+    def _hover_thrust(self, h: float | None = None) -> float:
+        """N: the controller's hover thrust (``h``, else the core's now), or that of the airframe's
+        nominal mass when the controller has none."""
+        if h is None:
+            h = self.core.thrust_and_hover_n()[1]
         return h if 0.0 < h < math.inf else self.vehicle.mass * G
 
     def _set_override(self, thrust_n: float) -> None:

@@ -7,9 +7,11 @@ in wire order, the extensions included) and hands it to ``MAVLink_message._pack`
 the payload's trailing zero bytes (at least one kept), builds a header object, a bytearray and a
 CRC object: 4.7 us warm, against 1.2 us for the same bytes here. :func:`pack` keeps the first part
 (pymavlink's own payload) and does the framing itself: the message's ``_pack`` is replaced, on
-that one message object, by a framer for its id. :func:`frame_v2` frames a payload packed by hand
-(the HIL codec's messages, fc/links/hil/fastpath.py; LOG_DATA and FTP, fc/links/gcs/services.py). A signing link goes through pymavlink whole. Like pymavlink's ``pack`` it uses
-``mav.seq`` and does not advance it (the caller does, as ``MAVLink.send`` would).
+that one message object, by a framer for its id. A signing link goes through pymavlink whole.
+Like pymavlink's ``pack`` it uses ``mav.seq`` and does not advance it (the caller does, as
+``MAVLink.send`` would). :func:`frame_v2` frames a payload packed by hand and advances the
+sequence number (the HIL codec's messages, fc/links/hil/fastpath.py; LOG_DATA and FTP,
+fc/links/gcs/services.py).
 
 The message object is left without pymavlink's ``_header`` / ``_payload`` / ``_msgbuf`` / ``_crc``
 of the new frame (nothing of ours reads them: a stream message is built, packed and dropped).
@@ -57,14 +59,15 @@ def frame_v2(enc, msg_id3: bytes, extra: bytes, payload: bytes) -> bytes:
 
 def _framer(msg_id: int):
     """The ``_pack(mav, crc_extra, payload, force_mavlink1=False)`` of message ``msg_id``:
-    pymavlink's MAVLink_message._pack for an unsigned MAVLink 2 frame."""
+    pymavlink's MAVLink_message._pack for an unsigned MAVLink 2 frame (:func:`frame_v2`, with
+    ``mav.seq`` left as it was, as pymavlink's ``pack`` leaves it)."""
     mid3 = id3(msg_id)
-    hdr, crc_s = _HDR_S.pack, _CRC_S.pack
 
     def _pack(mav, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
-        payload = payload.rstrip(b"\0") or b"\0"
-        body = hdr(len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent) + mid3 + payload
-        return _MAGIC2 + body + crc_s(crc16(body + bytes((crc_extra,)), 0xFFFF))
+        seq = mav.seq
+        buf = frame_v2(mav, mid3, bytes((crc_extra,)), payload)
+        mav.seq = seq
+        return buf
 
     return _pack
 
